@@ -1,0 +1,25 @@
+"""Event data: the one dtype, readers for Prophesee RAW (EVT 2.0/3.0), DAT and AEDAT4, writers.
+
+Public API::
+
+    EVENT_DTYPE, TRIGGER_DTYPE
+    read_events(path, geometry=None) -> np.ndarray            # whole file
+    iter_events(path, chunk_events=None, window_us=None, geometry=None)  # bounded memory
+    read_triggers(path, geometry=None) -> np.ndarray          # external triggers, TRIGGER_DTYPE
+    open_recording(path, geometry=None) -> RecordingInfo      # format, width, height, header
+    write_events(path, events, width, height, format="evt3", triggers=None)
+
+Formats are recognised by content, never by file extension.
+"""
+
+from edge_ttc.errors import EventFormatError, EventFormatWarning
+from edge_ttc.events.dtype import EVENT_DTYPE, TRIGGER_DTYPE, empty_events, make_events
+
+__all__ = [
+    "EVENT_DTYPE",
+    "TRIGGER_DTYPE",
+    "EventFormatError",
+    "EventFormatWarning",
+    "empty_events",
+    "make_events",
+]
