@@ -8,18 +8,40 @@ Public API::
     read_triggers(path, geometry=None) -> np.ndarray          # external triggers, TRIGGER_DTYPE
     open_recording(path, geometry=None) -> RecordingInfo      # format, width, height, header
     write_events(path, events, width, height, format="evt3", triggers=None)
+    StreamDecoder(format, width, height)                      # bytes in any pieces -> events
 
-Formats are recognised by content, never by file extension.
+Formats are recognised by content, never by file extension. ``geometry`` is ``(width, height)``
+or ``"WxH"`` and is only needed when the file does not state it.
 """
 
 from edge_ttc.errors import EventFormatError, EventFormatWarning
 from edge_ttc.events.dtype import EVENT_DTYPE, TRIGGER_DTYPE, empty_events, make_events
+from edge_ttc.events.reader import (
+    FORMATS,
+    EventReader,
+    RecordingInfo,
+    StreamDecoder,
+    iter_events,
+    open_recording,
+    read_events,
+    read_triggers,
+)
+from edge_ttc.events.writer import write_events
 
 __all__ = [
     "EVENT_DTYPE",
+    "FORMATS",
     "TRIGGER_DTYPE",
     "EventFormatError",
     "EventFormatWarning",
+    "EventReader",
+    "RecordingInfo",
+    "StreamDecoder",
     "empty_events",
+    "iter_events",
     "make_events",
+    "open_recording",
+    "read_events",
+    "read_triggers",
+    "write_events",
 ]

@@ -1,0 +1,86 @@
+"""Prophesee RAW EVT 2.0 decoding, streaming (numba).
+
+32-bit little-endian words, type in the top 4 bits (OpenEB semantics):
+
+- CD_OFF (0x0) / CD_ON (0x1): y bits 0..10, x bits 11..21, the low 6 bits of time in 22..27;
+- TIME_HIGH (0x8): bits 0..27 are time >> 6. Time is 34 bits; a TIME_HIGH that drops by half
+  the range or more is a wrap and adds 2**34 µs;
+- EXT_TRIGGER (0xA): value bit 0, channel id bits 8..12, low time bits 22..27;
+- IMU (0xD), OTHERS (0xE), CONTINUED (0xF) are skipped; other types are corrupt (skipped, counted).
+
+Words before the first TIME_HIGH are dropped and counted; events outside the geometry too.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+S_HAS_TIME, S_TIME_HIGH, S_TIME_BASE, S_WIDTH, S_HEIGHT = range(5)
+STATE_SIZE = 5
+
+TIME_HIGH_WRAP_DROP = 1 << 27  # half of the 28-bit TIME_HIGH range
+
+
+def new_state(width: int, height: int) -> np.ndarray:
+    state = np.zeros(STATE_SIZE, dtype=np.int64)
+    state[S_WIDTH] = width
+    state[S_HEIGHT] = height
+    return state
+
+
+@nb.njit(cache=True, nogil=True)
+def decode_words(words, start, out_t, out_x, out_y, out_p, n_out,
+                 trig_t, trig_v, trig_id, n_trig, state, counters):
+    """Same contract as ``evt3.decode_words`` (one event per word at most)."""
+    cap = out_t.shape[0]
+    trig_cap = trig_t.shape[0]
+    has_time = state[S_HAS_TIME]
+    time_high = state[S_TIME_HIGH]
+    time_base = state[S_TIME_BASE]
+    width = state[S_WIDTH]
+    height = state[S_HEIGHT]
+    hi = time_base + (time_high << 6)
+    i = start
+    n = words.shape[0]
+    while i < n:
+        if n_out >= cap or n_trig >= trig_cap:
+            break
+        w = np.int64(words[i])
+        kind = w >> 28
+        i += 1
+        if has_time == 0 and kind != 0x8:
+            counters[2] += 1
+            continue
+        if kind <= 0x1:
+            x = (w >> 11) & 0x7FF
+            y = w & 0x7FF
+            if x < width and y < height:
+                out_t[n_out] = hi + ((w >> 22) & 0x3F)
+                out_x[n_out] = x
+                out_y[n_out] = y
+                out_p[n_out] = kind
+                n_out += 1
+            else:
+                counters[0] += 1
+        elif kind == 0x8:
+            high = w & 0xFFFFFFF
+            if has_time == 1 and time_high - high >= TIME_HIGH_WRAP_DROP:
+                time_base += 1 << 34
+                counters[3] += 1
+            has_time = 1
+            time_high = high
+            hi = time_base + (time_high << 6)
+        elif kind == 0xA:
+            trig_t[n_trig] = hi + ((w >> 22) & 0x3F)
+            trig_v[n_trig] = w & 1
+            trig_id[n_trig] = (w >> 8) & 0x1F
+            n_trig += 1
+        elif kind >= 0xD:
+            counters[4] += 1
+        else:
+            counters[1] += 1
+    state[S_HAS_TIME] = has_time
+    state[S_TIME_HIGH] = time_high
+    state[S_TIME_BASE] = time_base
+    return i, n_out, n_trig

@@ -1,0 +1,142 @@
+"""Prophesee RAW EVT 3.0 decoding, streaming (numba).
+
+EVT 3.0 is a stream of 16-bit little-endian words; the top 4 bits give the type. The decoder is
+a state machine (current y, vector base x and polarity, time) so a multi-word event may straddle
+any chunk boundary. Semantics follow OpenEB (Prophesee's reference decoder):
+
+- TIME_HIGH (0x8) sets bits 23..12 of the time; TIME_LOW (0x6) *replaces* bits 11..0. A
+  TIME_LOW smaller than the previous one is a small step back in time (real sensors do this),
+  not a wrap.
+- The 24-bit time wraps: a TIME_HIGH that drops by half the range or more adds 2**24 µs.
+- Words before the first TIME_HIGH carry no usable time and are dropped (and counted).
+- ADDR_Y (0x0) sets y; ADDR_X (0x2) emits one event; VECT_BASE_X (0x3) sets x and polarity for
+  VECT_12 (0x4) / VECT_8 (0x5), whose set bits emit events at base+i; each advances the base by
+  12 / 8.
+- EXT_TRIGGER (0xA) goes to the trigger output; OTHERS (0xE, e.g. ERC counters, IMU) and the
+  CONTINUED_4/12 words (0x7, 0xF) that follow them are skipped; any other type is corrupt,
+  skipped and counted. Events outside the sensor geometry are dropped and counted.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+# state slots (int64 array carried between chunks)
+S_HAS_TIME, S_TIME_HIGH, S_TIME_BASE, S_TIME_LOW, S_Y, S_BASE_X, S_POL, S_WIDTH, S_HEIGHT = range(9)
+STATE_SIZE = 9
+
+# counter slots
+C_OUT_OF_GEOMETRY, C_CORRUPT, C_BEFORE_TIME, C_WRAPS, C_SKIPPED = range(5)
+COUNTER_NAMES = ("out_of_geometry", "corrupt_words", "words_before_time_high", "time_wraps",
+                 "skipped_words")
+
+MAX_EVENTS_PER_WORD = 12
+TIME_HIGH_WRAP_DROP = 2048  # half of the 12-bit TIME_HIGH range
+
+
+def new_state(width: int, height: int) -> np.ndarray:
+    state = np.zeros(STATE_SIZE, dtype=np.int64)
+    state[S_WIDTH] = width
+    state[S_HEIGHT] = height
+    return state
+
+
+@nb.njit(cache=True, nogil=True)
+def decode_words(words, start, out_t, out_x, out_y, out_p, n_out,
+                 trig_t, trig_v, trig_id, n_trig, state, counters):
+    """Decode ``words[start:]`` into the output columns from index ``n_out`` on.
+
+    Stops early, before a word, when the event output could overflow (fewer than 12 free slots)
+    or the trigger output is full. Returns ``(next_word, n_out, n_trig)``; the caller resumes at
+    ``next_word`` with more room. ``state`` and ``counters`` are updated in place.
+    """
+    cap = out_t.shape[0]
+    trig_cap = trig_t.shape[0]
+    has_time = state[S_HAS_TIME]
+    time_high = state[S_TIME_HIGH]
+    time_base = state[S_TIME_BASE]
+    time_low = state[S_TIME_LOW]
+    y = state[S_Y]
+    base_x = state[S_BASE_X]
+    pol = state[S_POL]
+    width = state[S_WIDTH]
+    height = state[S_HEIGHT]
+    t = time_base + (time_high << 12) + time_low
+    i = start
+    n = words.shape[0]
+    while i < n:
+        if cap - n_out < MAX_EVENTS_PER_WORD or n_trig >= trig_cap:
+            break
+        w = np.int64(words[i])
+        kind = w >> 12
+        i += 1
+        if has_time == 0 and kind != 0x8:
+            counters[C_BEFORE_TIME] += 1
+            continue
+        if kind == 0x2:  # ADDR_X: one event
+            x = w & 0x7FF
+            if x < width and y < height:
+                out_t[n_out] = t
+                out_x[n_out] = x
+                out_y[n_out] = y
+                out_p[n_out] = (w >> 11) & 1
+                n_out += 1
+            else:
+                counters[C_OUT_OF_GEOMETRY] += 1
+        elif kind == 0x6:  # TIME_LOW
+            time_low = w & 0xFFF
+            t = time_base + (time_high << 12) + time_low
+        elif kind == 0x0:  # ADDR_Y
+            y = w & 0x7FF
+        elif kind == 0x4 or kind == 0x5:  # VECT_12 / VECT_8
+            nbits = 12 if kind == 0x4 else 8
+            mask = w & ((1 << nbits) - 1)
+            if y >= height:
+                while mask:
+                    counters[C_OUT_OF_GEOMETRY] += mask & 1
+                    mask >>= 1
+            else:
+                b = 0
+                while mask:
+                    if mask & 1:
+                        x = base_x + b
+                        if x < width:
+                            out_t[n_out] = t
+                            out_x[n_out] = x
+                            out_y[n_out] = y
+                            out_p[n_out] = pol
+                            n_out += 1
+                        else:
+                            counters[C_OUT_OF_GEOMETRY] += 1
+                    mask >>= 1
+                    b += 1
+            base_x += nbits
+        elif kind == 0x3:  # VECT_BASE_X
+            base_x = w & 0x7FF
+            pol = (w >> 11) & 1
+        elif kind == 0x8:  # TIME_HIGH
+            high = w & 0xFFF
+            if has_time == 1 and time_high - high >= TIME_HIGH_WRAP_DROP:
+                time_base += 1 << 24
+                counters[C_WRAPS] += 1
+            has_time = 1
+            time_high = high
+            t = time_base + (time_high << 12) + time_low
+        elif kind == 0xA:  # EXT_TRIGGER
+            trig_t[n_trig] = t
+            trig_v[n_trig] = w & 1
+            trig_id[n_trig] = (w >> 8) & 0xF
+            n_trig += 1
+        elif kind == 0xE or kind == 0x7 or kind == 0xF:
+            counters[C_SKIPPED] += 1
+        else:
+            counters[C_CORRUPT] += 1
+    state[S_HAS_TIME] = has_time
+    state[S_TIME_HIGH] = time_high
+    state[S_TIME_BASE] = time_base
+    state[S_TIME_LOW] = time_low
+    state[S_Y] = y
+    state[S_BASE_X] = base_x
+    state[S_POL] = pol
+    return i, n_out, n_trig

@@ -1,0 +1,411 @@
+"""Opening event recordings: format detection by content, streaming decode, rechunking.
+
+``StreamDecoder`` turns bytes of a RAW/DAT body into events whatever the cut points, so the
+same code serves files, stdin and a live camera. AEDAT4 is packet-based and read through the
+``aedat`` package instead.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from edge_ttc.errors import EventFormatError, EventFormatWarning
+from edge_ttc.events import dat, evt2, evt3
+from edge_ttc.events.dtype import EVENT_DTYPE, TRIGGER_DTYPE
+from edge_ttc.events.header import (
+    MAX_HEADER_BYTES,
+    header_evt_version,
+    header_geometry,
+    parse_geometry_text,
+    parse_header,
+)
+
+FORMATS = ("evt3", "evt2", "dat", "aedat4")
+AEDAT4_MAGIC = b"#!AER-DAT4.0"
+BLOCK_BYTES = 4 << 20  # streaming read size: bounded memory, large enough to amortise calls
+TRIGGER_BLOCK = 4096
+
+_KERNELS: dict[str, tuple[Callable, np.dtype, Callable[[int, int], np.ndarray], int]] = {
+    # format: (kernel, word dtype, state factory, max events per word)
+    "evt3": (evt3.decode_words, np.dtype("<u2"), evt3.new_state, evt3.MAX_EVENTS_PER_WORD),
+    "evt2": (evt2.decode_words, np.dtype("<u4"), evt2.new_state, 1),
+    "dat": (dat.decode_words, np.dtype("<u8"), dat.new_state, 1),
+}
+
+Geometry = tuple[int, int] | str | None
+
+
+@dataclass(frozen=True)
+class RecordingInfo:
+    """What a recording's header says, before any event is decoded."""
+
+    path: str
+    format: str
+    width: int
+    height: int
+    header: dict[str, str] = field(default_factory=dict)
+    body_offset: int = 0
+    size_bytes: int = 0
+    geometry_source: str = "header"
+
+
+def _as_geometry(geometry: Geometry) -> tuple[int, int] | None:
+    if geometry is None:
+        return None
+    if isinstance(geometry, str):
+        return parse_geometry_text(geometry)
+    width, height = (int(v) for v in geometry)
+    if width <= 0 or height <= 0:
+        raise EventFormatError(f"bad geometry {geometry!r}: width and height must be positive")
+    return width, height
+
+
+def _check_path(path: str | os.PathLike) -> Path:
+    p = Path(path)
+    if not p.exists():
+        raise EventFormatError(f"{p}: no such file")
+    if p.is_dir():
+        raise EventFormatError(f"{p}: is a directory, not an event recording")
+    if p.stat().st_size == 0:
+        raise EventFormatError(f"{p}: empty file")
+    return p
+
+
+def _resolve_geometry(path: Path, stated: tuple[int, int] | None, given: Geometry, hint: str):
+    explicit = _as_geometry(given)
+    if stated and explicit and stated != explicit:
+        raise EventFormatError(
+            f"{path}: header says {stated[0]}x{stated[1]} but {explicit[0]}x{explicit[1]} was given"
+        )
+    if stated:
+        return stated, "header"
+    if explicit:
+        return explicit, "argument"
+    raise EventFormatError(f"{path}: {hint}; pass the sensor size (--geometry WIDTHxHEIGHT)")
+
+
+def open_recording(path: str | os.PathLike, geometry: Geometry = None) -> RecordingInfo:
+    """Identify a recording by its content and read its header. Raises EventFormatError."""
+    p = _check_path(path)
+    try:
+        with p.open("rb") as f:
+            head = f.read(MAX_HEADER_BYTES)
+    except OSError as exc:
+        raise EventFormatError(f"{p}: cannot read: {exc.strerror or exc}") from exc
+    size = p.stat().st_size
+    if head.startswith(AEDAT4_MAGIC):
+        return _open_aedat4(p, size, geometry)
+    if not head.startswith(b"%"):
+        raise EventFormatError(
+            f"{p}: not an event recording (no Prophesee '%' header and no AEDAT4 signature)"
+        )
+    header = parse_header(head, str(p))
+    text = "\n".join(header.lines)
+    version = header_evt_version(header)
+    if version in ("evt3", "evt2"):
+        fmt, body = version, header.body_offset
+    elif version is not None:
+        raise EventFormatError(f"{p}: RAW encoding {version!r} is not supported (evt2, evt3 are)")
+    elif "Data file containing" in text or header.get("Version") is not None:
+        fmt, body = "dat", header.body_offset + 2
+        _check_dat_record(p, head, header.body_offset)
+    else:
+        raise EventFormatError(f"{p}: header has no '% evt' or '% format' line: unknown encoding")
+    (width, height), source = _resolve_geometry(
+        p, header_geometry(header), geometry, "header states no geometry"
+    )
+    return RecordingInfo(str(p), fmt, width, height, header.as_dict(), body, size, source)
+
+
+def _check_dat_record(path: Path, head: bytes, offset: int) -> None:
+    if len(head) < offset + 2:
+        raise EventFormatError(f"{path}: DAT file ends before its event type/size bytes")
+    kind, size = head[offset], head[offset + 1]
+    if kind not in dat.EVENT_TYPES or size != dat.RECORD_BYTES:
+        raise EventFormatError(
+            f"{path}: DAT event type 0x{kind:02x} size {size} is not supported "
+            "(Event2d/EventCD, 8 bytes)"
+        )
+
+
+def _open_aedat4(path: Path, size: int, geometry: Geometry) -> RecordingInfo:
+    import aedat
+
+    try:
+        streams = aedat.Decoder(str(path)).id_to_stream()
+    except Exception as exc:  # the Rust decoder raises plain exceptions on bad files
+        raise EventFormatError(f"{path}: bad AEDAT4 file: {exc}") from exc
+    event_streams = [s for s in streams.values() if s.get("type") == "events"]
+    if not event_streams:
+        raise EventFormatError(f"{path}: AEDAT4 file has no event stream")
+    s = event_streams[0]
+    stated = (int(s["width"]), int(s["height"])) if "width" in s else None
+    (width, height), source = _resolve_geometry(path, stated, geometry, "no event stream size")
+    header = {"streams": ",".join(f"{k}:{v.get('type')}" for k, v in sorted(streams.items()))}
+    return RecordingInfo(str(path), "aedat4", width, height, header, 0, size, source)
+
+
+class StreamDecoder:
+    """Decode a RAW EVT 2.0/3.0 or DAT body fed in arbitrary byte pieces.
+
+    ``feed(data)`` returns the events completed by ``data`` (a new array each call, so callers
+    may keep it). Partial words are carried to the next call. ``close()`` reports a cut last
+    word as truncation. Counters say what was skipped or dropped; triggers accumulate apart.
+    """
+
+    def __init__(self, fmt: str, width: int, height: int, source: str = "<stream>"):
+        if fmt not in _KERNELS:
+            raise EventFormatError(f"{source}: no streaming decoder for format {fmt!r}")
+        self.format = fmt
+        self.source = source
+        self._kernel, self._word, new_state, self._per_word = _KERNELS[fmt]
+        self._state = new_state(width, height)
+        self._counters = np.zeros(5, dtype=np.int64)
+        self._carry = b""
+        self._triggers: list[np.ndarray] = []
+        self.truncated_bytes = 0
+
+    def feed(self, data: bytes | bytearray | memoryview | np.ndarray) -> np.ndarray:
+        buf = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else data
+        size = self._word.itemsize
+        if self._carry:
+            need = size - len(self._carry)
+            head = self._carry + buf[:need].tobytes()
+            if len(head) < size:
+                self._carry = head
+                return np.empty(0, EVENT_DTYPE)
+            first = self._decode(np.frombuffer(head, dtype=self._word))
+            buf = buf[need:]
+            rest = self._feed_aligned(buf)
+            return np.concatenate([first, rest]) if first.size else rest
+        return self._feed_aligned(buf)
+
+    def _feed_aligned(self, buf: np.ndarray) -> np.ndarray:
+        size = self._word.itemsize
+        n_words = buf.size // size
+        self._carry = buf[n_words * size :].tobytes()
+        return self._decode(buf[: n_words * size].view(self._word))
+
+    def _decode(self, words: np.ndarray) -> np.ndarray:
+        # Most words carry at most one event; vector-dense EVT 3.0 grows the buffer instead.
+        out = np.empty(words.size + 16, EVENT_DTYPE)
+        trig = np.empty(TRIGGER_BLOCK, TRIGGER_DTYPE)
+        start, n_out, n_trig = 0, 0, 0
+        while True:
+            start, n_out, n_trig = self._kernel(
+                words, start, out["t"], out["x"], out["y"], out["p"], n_out,
+                trig["t"], trig["value"], trig["id"], n_trig, self._state, self._counters,
+            )  # fmt: skip
+            if n_trig == trig.size:
+                self._triggers.append(trig.copy())
+                n_trig = 0
+            if start >= words.size:
+                break
+            if out.size - n_out < self._per_word:
+                out = _grow(out, n_out, (words.size - start) * self._per_word)
+        if n_trig:
+            self._triggers.append(trig[:n_trig].copy())
+        return out[:n_out] if n_out > 0.75 * out.size else out[:n_out].copy()
+
+    def close(self) -> None:
+        """End of input: a partial last word is a truncated recording (warned, not raised)."""
+        if self._carry:
+            self.truncated_bytes = len(self._carry)
+            warnings.warn(
+                f"{self.source}: truncated: the last {len(self._carry)} byte(s) are a cut word; "
+                "every complete event was decoded",
+                EventFormatWarning,
+                stacklevel=2,
+            )
+            self._carry = b""
+
+    @property
+    def counters(self) -> dict[str, int]:
+        c = {name: int(v) for name, v in zip(evt3.COUNTER_NAMES, self._counters, strict=True)}
+        c["truncated_bytes"] = self.truncated_bytes
+        return c
+
+    def triggers(self) -> np.ndarray:
+        if not self._triggers:
+            return np.empty(0, TRIGGER_DTYPE)
+        return np.concatenate(self._triggers)
+
+
+def _grow(out: np.ndarray, n_used: int, extra: int) -> np.ndarray:
+    bigger = np.empty(max(2 * out.size, n_used + extra + 16), EVENT_DTYPE)
+    bigger[:n_used] = out[:n_used]
+    return bigger
+
+
+def warn_counters(source: str, counters: dict[str, int]) -> None:
+    """Say what a decode skipped: corrupt words and events outside the sensor geometry."""
+    if counters.get("corrupt_words"):
+        warnings.warn(
+            f"{source}: skipped {counters['corrupt_words']} corrupt word(s); good events kept",
+            EventFormatWarning,
+            stacklevel=3,
+        )
+    if counters.get("out_of_geometry"):
+        warnings.warn(
+            f"{source}: dropped {counters['out_of_geometry']} event(s) outside the sensor geometry",
+            EventFormatWarning,
+            stacklevel=3,
+        )
+
+
+class EventReader:
+    """A recording opened for decoding; iterate ``blocks()`` for events in bounded memory.
+
+    After the iteration ends, ``counters`` and ``triggers()`` describe the whole file.
+    """
+
+    def __init__(self, path: str | os.PathLike, geometry: Geometry = None,
+                 block_bytes: int = BLOCK_BYTES):
+        self.info = open_recording(path, geometry)
+        self.block_bytes = block_bytes
+        self.counters: dict[str, int] = {}
+        self._triggers = np.empty(0, TRIGGER_DTYPE)
+
+    def blocks(self) -> Iterator[np.ndarray]:
+        if self.info.format == "aedat4":
+            yield from self._aedat4_blocks()
+        else:
+            yield from self._raw_blocks()
+
+    def _raw_blocks(self) -> Iterator[np.ndarray]:
+        info = self.info
+        dec = StreamDecoder(info.format, info.width, info.height, info.path)
+        buf = bytearray(self.block_bytes)
+        view = memoryview(buf)
+        with open(info.path, "rb") as f:
+            f.seek(info.body_offset)
+            while (n := f.readinto(buf)) > 0:
+                events = dec.feed(view[:n])
+                if events.size:
+                    yield events
+        dec.close()
+        self.counters = dec.counters
+        self._triggers = dec.triggers()
+        warn_counters(info.path, self.counters)
+
+    def _aedat4_blocks(self) -> Iterator[np.ndarray]:
+        from edge_ttc.events.aedat4 import iter_aedat4
+
+        yield from iter_aedat4(self.info, self.counters, self._set_triggers)
+
+    def _set_triggers(self, triggers: np.ndarray) -> None:
+        self._triggers = triggers
+
+    def triggers(self) -> np.ndarray:
+        return self._triggers
+
+
+def read_events(path: str | os.PathLike, geometry: Geometry = None) -> np.ndarray:
+    """Every CD event of a recording, as one ``EVENT_DTYPE`` array in file order."""
+    reader = EventReader(path, geometry, block_bytes=max(BLOCK_BYTES, _body_size(path)))
+    parts = list(reader.blocks())
+    if not parts:
+        return np.empty(0, EVENT_DTYPE)
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+def _body_size(path: str | os.PathLike) -> int:
+    try:
+        return min(Path(path).stat().st_size + 8, 1 << 34)
+    except OSError:
+        return BLOCK_BYTES
+
+
+def read_triggers(path: str | os.PathLike, geometry: Geometry = None) -> np.ndarray:
+    """External trigger edges of a recording (``TRIGGER_DTYPE``), kept apart from CD events."""
+    reader = EventReader(path, geometry)
+    for _ in reader.blocks():
+        pass
+    return reader.triggers()
+
+
+def iter_events(
+    path: str | os.PathLike,
+    chunk_events: int | None = None,
+    window_us: int | None = None,
+    geometry: Geometry = None,
+) -> Iterator[np.ndarray]:
+    """Stream a recording in bounded memory.
+
+    ``chunk_events=N``: arrays of exactly N events (the last may be shorter).
+    ``window_us=W``: one array per window [kW, (k+1)W) of absolute time, from the first event's
+    window to the last's, empty windows included. Windows are cut in stream order at the first
+    event at or past the boundary, so the few events a sensor stamps slightly late (EVT 3.0
+    TIME_LOW steps back a few µs) stay in the window they arrived in, never reordered.
+    Neither: the decoder's natural blocks.
+    """
+    if chunk_events is not None and window_us is not None:
+        raise ValueError("give chunk_events or window_us, not both")
+    blocks = EventReader(path, geometry).blocks()
+    if chunk_events is not None:
+        if chunk_events <= 0:
+            raise ValueError("chunk_events must be positive")
+        return rechunk_count(blocks, chunk_events)
+    if window_us is not None:
+        if window_us <= 0:
+            raise ValueError("window_us must be positive")
+        return (events for _, events in rechunk_windows(blocks, window_us))
+    return blocks
+
+
+def rechunk_count(blocks: Iterator[np.ndarray], n: int) -> Iterator[np.ndarray]:
+    """Re-cut a stream of event arrays into arrays of exactly ``n`` (last one shorter)."""
+    pending: list[np.ndarray] = []
+    have = 0
+    for block in blocks:
+        pos = 0
+        while block.size - pos + have >= n:
+            take = n - have
+            piece = block[pos : pos + take]
+            yield np.concatenate([*pending, piece]) if pending else piece.copy()
+            pending, have, pos = [], 0, pos + take
+        if pos < block.size:
+            pending.append(block[pos:])
+            have += block.size - pos
+    if have:
+        yield np.concatenate(pending)
+
+
+def rechunk_windows(
+    blocks: Iterator[np.ndarray], window_us: int
+) -> Iterator[tuple[int, np.ndarray]]:
+    """Re-cut a stream of event arrays into ``(window_start_us, events)`` time windows."""
+    pending: list[np.ndarray] = []
+    current: int | None = None  # index of the open window
+    for block in blocks:
+        if not block.size:
+            continue
+        win = np.maximum.accumulate(block["t"] // window_us)
+        if current is not None:
+            win = np.maximum(win, current)
+        else:
+            current = int(win[0])
+        cuts = np.flatnonzero(np.diff(win)) + 1
+        starts = np.concatenate([[0], cuts])
+        ends = np.concatenate([cuts, [block.size]])
+        for s, e in zip(starts, ends, strict=True):
+            w = int(win[s])
+            while current < w:
+                yield current * window_us, _take(pending)
+                pending = []
+                current += 1
+            pending.append(block[s:e])
+    if current is not None:
+        yield current * window_us, _take(pending)
+
+
+def _take(parts: list[np.ndarray]) -> np.ndarray:
+    if not parts:
+        return np.empty(0, EVENT_DTYPE)
+    return parts[0].copy() if len(parts) == 1 else np.concatenate(parts)
