@@ -137,6 +137,8 @@ def test_chunked_reading_every_chunk_size(tmp_path):
         for block in (1, 2, 3, 5, 7, 64, 1000):  # file read sizes that cut words anywhere
             reader = EventReader(path, block_bytes=block)
             assert np.array_equal(np.concatenate(list(reader.blocks())), whole)
+            reused = [b.copy() for b in EventReader(path, block_bytes=block).blocks(reuse=True)]
+            assert np.array_equal(np.concatenate(reused), whole)
 
 
 def test_stream_decoder_split_at_every_byte(tmp_path):

@@ -24,13 +24,12 @@ def new_state(width: int, height: int) -> np.ndarray:
 
 
 @nb.njit(cache=True, nogil=True)
-def decode_words(words, start, out_t, out_x, out_y, out_p, n_out,
-                 trig_t, trig_v, trig_id, n_trig, state, counters):
+def decode_words(words, start, out, n_out, trig, n_trig, state, counters):
     """``words`` is uint64 (one record each); same contract as ``evt3.decode_words``.
 
     DAT has no trigger records; the trigger outputs are there so every format shares one driver.
     """
-    cap = out_t.shape[0]
+    cap = out.shape[0]
     last_t = state[S_LAST_T]
     base = state[S_TIME_BASE]
     width = state[S_WIDTH]
@@ -51,10 +50,11 @@ def decode_words(words, start, out_t, out_x, out_y, out_p, n_out,
         x = data & 0x3FFF
         y = (data >> 14) & 0x3FFF
         if x < width and y < height:
-            out_t[n_out] = base + ts
-            out_x[n_out] = x
-            out_y[n_out] = y
-            out_p[n_out] = 1 if (data >> 28) & 0xF else 0
+            r = out[n_out]
+            r.t = base + ts
+            r.x = x
+            r.y = y
+            r.p = 1 if (data >> 28) & 0xF else 0
             n_out += 1
         else:
             counters[0] += 1

@@ -30,11 +30,10 @@ def new_state(width: int, height: int) -> np.ndarray:
 
 
 @nb.njit(cache=True, nogil=True)
-def decode_words(words, start, out_t, out_x, out_y, out_p, n_out,
-                 trig_t, trig_v, trig_id, n_trig, state, counters):
+def decode_words(words, start, out, n_out, trig, n_trig, state, counters):
     """Same contract as ``evt3.decode_words`` (one event per word at most)."""
-    cap = out_t.shape[0]
-    trig_cap = trig_t.shape[0]
+    cap = out.shape[0]
+    trig_cap = trig.shape[0]
     has_time = state[S_HAS_TIME]
     time_high = state[S_TIME_HIGH]
     time_base = state[S_TIME_BASE]
@@ -43,43 +42,50 @@ def decode_words(words, start, out_t, out_x, out_y, out_p, n_out,
     hi = time_base + (time_high << 6)
     i = start
     n = words.shape[0]
-    while i < n:
-        if n_out >= cap or n_trig >= trig_cap:
-            break
-        w = np.int64(words[i])
-        kind = w >> 28
-        i += 1
-        if has_time == 0 and kind != 0x8:
+    if has_time == 0:  # no usable time before the first TIME_HIGH
+        while i < n and (words[i] >> 28) != 0x8:
             counters[2] += 1
-            continue
-        if kind <= 0x1:
-            x = (w >> 11) & 0x7FF
-            y = w & 0x7FF
-            if x < width and y < height:
-                out_t[n_out] = hi + ((w >> 22) & 0x3F)
-                out_x[n_out] = x
-                out_y[n_out] = y
-                out_p[n_out] = kind
-                n_out += 1
+            i += 1
+    while i < n:
+        # Words that surely fit the outputs are decoded without a capacity check each.
+        m = min(n - i, cap - n_out, trig_cap - n_trig)
+        if m <= 0:
+            break
+        end = i + m
+        while i < end:
+            w = np.int64(words[i])
+            kind = w >> 28
+            i += 1
+            if kind <= 0x1:
+                x = (w >> 11) & 0x7FF
+                y = w & 0x7FF
+                if x < width and y < height:
+                    r = out[n_out]
+                    r.t = hi + ((w >> 22) & 0x3F)
+                    r.x = x
+                    r.y = y
+                    r.p = kind
+                    n_out += 1
+                else:
+                    counters[0] += 1
+            elif kind == 0x8:
+                high = w & 0xFFFFFFF
+                if has_time == 1 and time_high - high >= TIME_HIGH_WRAP_DROP:
+                    time_base += 1 << 34
+                    counters[3] += 1
+                has_time = 1
+                time_high = high
+                hi = time_base + (time_high << 6)
+            elif kind == 0xA:
+                g = trig[n_trig]
+                g.t = hi + ((w >> 22) & 0x3F)
+                g.value = w & 1
+                g.id = (w >> 8) & 0x1F
+                n_trig += 1
+            elif kind >= 0xD:
+                counters[4] += 1
             else:
-                counters[0] += 1
-        elif kind == 0x8:
-            high = w & 0xFFFFFFF
-            if has_time == 1 and time_high - high >= TIME_HIGH_WRAP_DROP:
-                time_base += 1 << 34
-                counters[3] += 1
-            has_time = 1
-            time_high = high
-            hi = time_base + (time_high << 6)
-        elif kind == 0xA:
-            trig_t[n_trig] = hi + ((w >> 22) & 0x3F)
-            trig_v[n_trig] = w & 1
-            trig_id[n_trig] = (w >> 8) & 0x1F
-            n_trig += 1
-        elif kind >= 0xD:
-            counters[4] += 1
-        else:
-            counters[1] += 1
+                counters[1] += 1
     state[S_HAS_TIME] = has_time
     state[S_TIME_HIGH] = time_high
     state[S_TIME_BASE] = time_base

@@ -42,17 +42,40 @@ def new_state(width: int, height: int) -> np.ndarray:
     return state
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _vector(mask, base_x, y, pol, t, width, height, out, n_out, counters):
+    """Events of one VECT_12/VECT_8 word: bit i set means an event at column base_x + i."""
+    if y >= height:
+        while mask:
+            counters[C_OUT_OF_GEOMETRY] += mask & 1
+            mask >>= 1
+        return n_out
+    while mask:
+        if mask & 1:
+            if base_x < width:
+                r = out[n_out]
+                r.t = t
+                r.x = base_x
+                r.y = y
+                r.p = pol
+                n_out += 1
+            else:
+                counters[C_OUT_OF_GEOMETRY] += 1
+        mask >>= 1
+        base_x += 1
+    return n_out
+
+
 @nb.njit(cache=True, nogil=True)
-def decode_words(words, start, out_t, out_x, out_y, out_p, n_out,
-                 trig_t, trig_v, trig_id, n_trig, state, counters):
+def decode_words(words, start, out, n_out, trig, n_trig, state, counters):
     """Decode ``words[start:]`` into the output columns from index ``n_out`` on.
 
     Stops early, before a word, when the event output could overflow (fewer than 12 free slots)
     or the trigger output is full. Returns ``(next_word, n_out, n_trig)``; the caller resumes at
     ``next_word`` with more room. ``state`` and ``counters`` are updated in place.
     """
-    cap = out_t.shape[0]
-    trig_cap = trig_t.shape[0]
+    cap = out.shape[0]
+    trig_cap = trig.shape[0]
     has_time = state[S_HAS_TIME]
     time_high = state[S_TIME_HIGH]
     time_base = state[S_TIME_BASE]
@@ -65,73 +88,66 @@ def decode_words(words, start, out_t, out_x, out_y, out_p, n_out,
     t = time_base + (time_high << 12) + time_low
     i = start
     n = words.shape[0]
-    while i < n:
-        if cap - n_out < MAX_EVENTS_PER_WORD or n_trig >= trig_cap:
-            break
-        w = np.int64(words[i])
-        kind = w >> 12
-        i += 1
-        if has_time == 0 and kind != 0x8:
+    y_ok = np.int64(y < height)
+    dropped = 0
+    if has_time == 0:  # no usable time before the first TIME_HIGH
+        while i < n and (words[i] >> 12) != 0x8:
             counters[C_BEFORE_TIME] += 1
-            continue
-        if kind == 0x2:  # ADDR_X: one event
-            x = w & 0x7FF
-            if x < width and y < height:
-                out_t[n_out] = t
-                out_x[n_out] = x
-                out_y[n_out] = y
-                out_p[n_out] = (w >> 11) & 1
-                n_out += 1
+            i += 1
+    while i < n:
+        # Words that surely fit the outputs are decoded without a capacity check each.
+        m = min(n - i, (cap - n_out) // MAX_EVENTS_PER_WORD, trig_cap - n_trig)
+        if m <= 0:
+            break
+        end = i + m
+        while i < end:
+            w = np.int64(words[i])
+            kind = w >> 12
+            i += 1
+            if kind == 0x2:  # ADDR_X: one event
+                x = w & 0x7FF
+                if x < width and y_ok:
+                    r = out[n_out]
+                    r.t = t
+                    r.x = x
+                    r.y = y
+                    r.p = (w >> 11) & 1
+                    n_out += 1
+                else:
+                    dropped += 1
+            elif kind == 0x0:  # ADDR_Y
+                y = w & 0x7FF
+                y_ok = np.int64(y < height)
+            elif kind == 0x4 or kind == 0x5:  # VECT_12 / VECT_8
+                nbits = 12 if kind == 0x4 else 8
+                n_out = _vector(w & ((1 << nbits) - 1), base_x, y, pol, t, width, height,
+                                out, n_out, counters)
+                base_x += nbits
+            elif kind == 0x6:  # TIME_LOW
+                time_low = w & 0xFFF
+                t = time_base + (time_high << 12) + time_low
+            elif kind == 0x3:  # VECT_BASE_X
+                base_x = w & 0x7FF
+                pol = (w >> 11) & 1
+            elif kind == 0x8:  # TIME_HIGH
+                high = w & 0xFFF
+                if has_time == 1 and time_high - high >= TIME_HIGH_WRAP_DROP:
+                    time_base += 1 << 24
+                    counters[C_WRAPS] += 1
+                has_time = 1
+                time_high = high
+                t = time_base + (time_high << 12) + time_low
+            elif kind == 0xA:  # EXT_TRIGGER
+                g = trig[n_trig]
+                g.t = t
+                g.value = w & 1
+                g.id = (w >> 8) & 0xF
+                n_trig += 1
+            elif kind == 0xE or kind == 0x7 or kind == 0xF:
+                counters[C_SKIPPED] += 1
             else:
-                counters[C_OUT_OF_GEOMETRY] += 1
-        elif kind == 0x6:  # TIME_LOW
-            time_low = w & 0xFFF
-            t = time_base + (time_high << 12) + time_low
-        elif kind == 0x0:  # ADDR_Y
-            y = w & 0x7FF
-        elif kind == 0x4 or kind == 0x5:  # VECT_12 / VECT_8
-            nbits = 12 if kind == 0x4 else 8
-            mask = w & ((1 << nbits) - 1)
-            if y >= height:
-                while mask:
-                    counters[C_OUT_OF_GEOMETRY] += mask & 1
-                    mask >>= 1
-            else:
-                b = 0
-                while mask:
-                    if mask & 1:
-                        x = base_x + b
-                        if x < width:
-                            out_t[n_out] = t
-                            out_x[n_out] = x
-                            out_y[n_out] = y
-                            out_p[n_out] = pol
-                            n_out += 1
-                        else:
-                            counters[C_OUT_OF_GEOMETRY] += 1
-                    mask >>= 1
-                    b += 1
-            base_x += nbits
-        elif kind == 0x3:  # VECT_BASE_X
-            base_x = w & 0x7FF
-            pol = (w >> 11) & 1
-        elif kind == 0x8:  # TIME_HIGH
-            high = w & 0xFFF
-            if has_time == 1 and time_high - high >= TIME_HIGH_WRAP_DROP:
-                time_base += 1 << 24
-                counters[C_WRAPS] += 1
-            has_time = 1
-            time_high = high
-            t = time_base + (time_high << 12) + time_low
-        elif kind == 0xA:  # EXT_TRIGGER
-            trig_t[n_trig] = t
-            trig_v[n_trig] = w & 1
-            trig_id[n_trig] = (w >> 8) & 0xF
-            n_trig += 1
-        elif kind == 0xE or kind == 0x7 or kind == 0xF:
-            counters[C_SKIPPED] += 1
-        else:
-            counters[C_CORRUPT] += 1
+                counters[C_CORRUPT] += 1
+    counters[C_OUT_OF_GEOMETRY] += dropped
     state[S_HAS_TIME] = has_time
     state[S_TIME_HIGH] = time_high
     state[S_TIME_BASE] = time_base

@@ -154,8 +154,9 @@ def _open_aedat4(path: Path, size: int, geometry: Geometry) -> RecordingInfo:
 class StreamDecoder:
     """Decode a RAW EVT 2.0/3.0 or DAT body fed in arbitrary byte pieces.
 
-    ``feed(data)`` returns the events completed by ``data`` (a new array each call, so callers
-    may keep it). Partial words are carried to the next call. ``close()`` reports a cut last
+    ``feed(data)`` returns the events completed by ``data``: a new array, or with
+    ``copy=False`` a view of the decoder's own buffer that the next call overwrites (no
+    allocation per call: what a real-time loop wants). Partial words carry to the next call. ``close()`` reports a cut last
     word as truncation. Counters say what was skipped or dropped; triggers accumulate apart.
     """
 
@@ -168,11 +169,14 @@ class StreamDecoder:
         self._state = new_state(width, height)
         self._counters = np.zeros(5, dtype=np.int64)
         self._carry = b""
+        self._out = np.empty(0, EVENT_DTYPE)  # reused when feed(copy=False)
         self._triggers: list[np.ndarray] = []
         self.truncated_bytes = 0
 
-    def feed(self, data: bytes | bytearray | memoryview | np.ndarray) -> np.ndarray:
+    def feed(self, data: bytes | bytearray | memoryview | np.ndarray,
+             copy: bool = True) -> np.ndarray:
         buf = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else data
+        buf = buf.reshape(-1).view(np.uint8)
         size = self._word.itemsize
         if self._carry:
             need = size - len(self._carry)
@@ -180,28 +184,31 @@ class StreamDecoder:
             if len(head) < size:
                 self._carry = head
                 return np.empty(0, EVENT_DTYPE)
-            first = self._decode(np.frombuffer(head, dtype=self._word))
-            buf = buf[need:]
-            rest = self._feed_aligned(buf)
+            first = self._decode(np.frombuffer(head, dtype=self._word), copy=True)
+            rest = self._feed_aligned(buf[need:], copy)
             return np.concatenate([first, rest]) if first.size else rest
-        return self._feed_aligned(buf)
+        return self._feed_aligned(buf, copy)
 
-    def _feed_aligned(self, buf: np.ndarray) -> np.ndarray:
+    def _feed_aligned(self, buf: np.ndarray, copy: bool) -> np.ndarray:
         size = self._word.itemsize
         n_words = buf.size // size
         self._carry = buf[n_words * size :].tobytes()
-        return self._decode(buf[: n_words * size].view(self._word))
+        return self._decode(buf[: n_words * size].view(self._word), copy)
 
-    def _decode(self, words: np.ndarray) -> np.ndarray:
+    def _decode(self, words: np.ndarray, copy: bool) -> np.ndarray:
         # Most words carry at most one event; vector-dense EVT 3.0 grows the buffer instead.
-        out = np.empty(words.size + 16, EVENT_DTYPE)
+        if copy:
+            out = np.empty(words.size + 16, EVENT_DTYPE)
+        else:
+            if self._out.size < words.size + 16:
+                self._out = np.empty(words.size + 16, EVENT_DTYPE)
+            out = self._out
         trig = np.empty(TRIGGER_BLOCK, TRIGGER_DTYPE)
         start, n_out, n_trig = 0, 0, 0
         while True:
             start, n_out, n_trig = self._kernel(
-                words, start, out["t"], out["x"], out["y"], out["p"], n_out,
-                trig["t"], trig["value"], trig["id"], n_trig, self._state, self._counters,
-            )  # fmt: skip
+                words, start, out, n_out, trig, n_trig, self._state, self._counters
+            )
             if n_trig == trig.size:
                 self._triggers.append(trig.copy())
                 n_trig = 0
@@ -209,9 +216,13 @@ class StreamDecoder:
                 break
             if out.size - n_out < self._per_word:
                 out = _grow(out, n_out, (words.size - start) * self._per_word)
+                if not copy:
+                    self._out = out
         if n_trig:
             self._triggers.append(trig[:n_trig].copy())
-        return out[:n_out] if n_out > 0.75 * out.size else out[:n_out].copy()
+        if not copy or n_out > 0.75 * out.size:
+            return out[:n_out]
+        return out[:n_out].copy()
 
     def close(self) -> None:
         """End of input: a partial last word is a truncated recording (warned, not raised)."""
@@ -272,13 +283,15 @@ class EventReader:
         self.counters: dict[str, int] = {}
         self._triggers = np.empty(0, TRIGGER_DTYPE)
 
-    def blocks(self) -> Iterator[np.ndarray]:
+    def blocks(self, reuse: bool = False) -> Iterator[np.ndarray]:
+        """Decoded events, block by block. ``reuse=True`` yields views of one reused buffer,
+        each valid only until the next block is requested (no allocation per block)."""
         if self.info.format == "aedat4":
             yield from self._aedat4_blocks()
         else:
-            yield from self._raw_blocks()
+            yield from self._raw_blocks(reuse)
 
-    def _raw_blocks(self) -> Iterator[np.ndarray]:
+    def _raw_blocks(self, reuse: bool) -> Iterator[np.ndarray]:
         info = self.info
         dec = StreamDecoder(info.format, info.width, info.height, info.path)
         buf = bytearray(self.block_bytes)
@@ -286,7 +299,7 @@ class EventReader:
         with open(info.path, "rb") as f:
             f.seek(info.body_offset)
             while (n := f.readinto(buf)) > 0:
-                events = dec.feed(view[:n])
+                events = dec.feed(view[:n], copy=not reuse)
                 if events.size:
                     yield events
         dec.close()
@@ -308,18 +321,22 @@ class EventReader:
 
 def read_events(path: str | os.PathLike, geometry: Geometry = None) -> np.ndarray:
     """Every CD event of a recording, as one ``EVENT_DTYPE`` array in file order."""
-    reader = EventReader(path, geometry, block_bytes=max(BLOCK_BYTES, _body_size(path)))
-    parts = list(reader.blocks())
-    if not parts:
-        return np.empty(0, EVENT_DTYPE)
-    return parts[0] if len(parts) == 1 else np.concatenate(parts)
-
-
-def _body_size(path: str | os.PathLike) -> int:
-    try:
-        return min(Path(path).stat().st_size + 8, 1 << 34)
-    except OSError:
-        return BLOCK_BYTES
+    reader = EventReader(path, geometry)
+    info = reader.info
+    if info.format == "aedat4":
+        parts = list(reader.blocks())
+        return np.concatenate(parts) if parts else np.empty(0, EVENT_DTYPE)
+    # One pass over the memory-mapped body straight into the result: no copy of the file.
+    dec = StreamDecoder(info.format, info.width, info.height, info.path)
+    if info.size_bytes > info.body_offset:
+        body = np.memmap(info.path, dtype=np.uint8, mode="r", offset=info.body_offset)
+        events = dec.feed(body)
+        del body
+    else:
+        events = np.empty(0, EVENT_DTYPE)
+    dec.close()
+    warn_counters(info.path, dec.counters)
+    return events
 
 
 def read_triggers(path: str | os.PathLike, geometry: Geometry = None) -> np.ndarray:
