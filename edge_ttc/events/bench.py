@@ -155,7 +155,8 @@ def stream_rss(path: Path, min_bytes: int) -> dict:
         "for c in iter_events(sys.argv[1], chunk_events=1 << 20): n += c.size\n"
         "dt = time.perf_counter() - t0\n"
         "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0]\n"
-        "print(json.dumps({'events': n, 'seconds': dt, 'max_rss_mb': int(hwm.split()[1]) / 1024}))\n"
+        "rss = int(hwm.split()[1]) / 1024\n"
+        "print(json.dumps({'events': n, 'seconds': dt, 'max_rss_mb': rss}))\n"
     )
     out = subprocess.run([sys.executable, "-c", code, str(big)], capture_output=True, text=True,
                          check=True)

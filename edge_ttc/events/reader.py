@@ -156,8 +156,9 @@ class StreamDecoder:
 
     ``feed(data)`` returns the events completed by ``data``: a new array, or with
     ``copy=False`` a view of the decoder's own buffer that the next call overwrites (no
-    allocation per call: what a real-time loop wants). Partial words carry to the next call. ``close()`` reports a cut last
-    word as truncation. Counters say what was skipped or dropped; triggers accumulate apart.
+    allocation per call: what a real-time loop wants). Partial words carry to the next call.
+    ``close()`` reports a cut last word as truncation. Counters say what was skipped or
+    dropped; triggers accumulate apart.
     """
 
     def __init__(self, fmt: str, width: int, height: int, source: str = "<stream>"):
