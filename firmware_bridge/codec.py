@@ -180,6 +180,7 @@ class FrameDecoder:
         self.peer: proto.Hello | None = None  # last HELLO seen
         self.peer_ok: bool | None = None  # None until a HELLO arrives
         self._last_seq: int | None = None
+        self._session: int | None = None  # session of the last good HELLO
 
     def feed(self, data: bytes | bytearray | memoryview) -> list[proto.Message]:
         out: list[proto.Message] = []
@@ -242,10 +243,12 @@ class FrameDecoder:
 
     def _accept_peer(self, msg: proto.Message) -> bool:
         if isinstance(msg, proto.Hello):
-            self.peer_ok = msg.matches_schema
-            if self.peer_ok and (self.peer is None or self.peer.session != msg.session):
+            if not msg.matches_schema:
+                self.peer, self.peer_ok = msg, False
+                return False
+            if self.peer_ok is not True or self._session != msg.session:
                 self._last_seq = None  # a new sender session restarts its sequence numbers
-            self.peer = msg
+            self.peer, self.peer_ok, self._session = msg, True, msg.session
         return self.peer_ok is not False
 
     def _track_seq(self, msg: proto.Message, seq: int) -> None:
