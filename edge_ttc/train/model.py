@@ -1,0 +1,177 @@
+"""The network: filterbank tensor -> time to collision and impact point (paper §III-C).
+
+Read it top to bottom: config, the integer stem, the body, the heads.
+
+The input is the filterbank's uint8 tensor (C × 240 × 240), scaled inside the model. Seven
+convolutions, two 2× max-pools and ELU, as in the paper; widths and strides are chosen for the
+runtime's 1 ms budget on a 2-core CPU:
+
+- the **stem** is a 4×4 stride-4 convolution whose weights are int8 by construction (symmetric,
+  per output channel, trained with a straight-through estimator). At the edge it runs as one
+  u8×s8 integer matrix product over the 4×4 patches that the filterbank readout writes
+  directly (``layout="patch4"``), so the 1.15 M-value input is never cast to float. Sums of
+  320 products of ≤ 255 × 127 stay below 2**24, so the float32 convolution used in training
+  computes exactly the same integers;
+- the **body** works on 60×60 and smaller maps: max-pool, four 3×3 and one 1×1 convolution,
+  a second max-pool and a stride-2 convolution, ending on an 8×8 map;
+- the **heads** read the flattened 8×8 map (not a global average: where the object is in the
+  image is what the impact point depends on) through one shared hidden layer: τ (seconds, a
+  regression), and logits over the 4 R bins and 12 θ bins.
+
+``ModelConfig`` is stored in every checkpoint, so export and evaluation rebuild the model from
+the checkpoint alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from edge_ttc.errors import ConfigError
+
+STEM_KERNEL = 4
+INT8_MAX = 127
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    in_channels: int = 20
+    input_size: int = 240  # H = W of the readout crop
+    stem_channels: int = 12
+    widths: tuple[int, int, int, int, int] = (16, 24, 32, 48, 48)  # c1, c2, c3, c4 (stride 2), c5
+    head_channels: int = 32  # the 1×1 convolution before the heads
+    hidden: int = 64
+    n_r: int = 4
+    n_theta: int = 12
+    tau_scale_s: float = 0.05  # the τ output is tau_scale_s × (network value): O(1) targets
+    input_scale: float = 1.0 / 255.0
+
+    def __post_init__(self) -> None:
+        if self.input_size % (STEM_KERNEL * 4):
+            raise ConfigError(f"input_size {self.input_size} must be a multiple of 16")
+        if len(self.widths) != 5 or min(self.widths) <= 0:
+            raise ConfigError(f"widths must be 5 positive channel counts, got {self.widths}")
+
+    @property
+    def final_size(self) -> int:
+        """Side of the last feature map: /4 stem, /2 pool, /2 pool, /2 stride (ceil)."""
+        return -(-self.input_size // 32)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["widths"] = list(self.widths)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ModelConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ConfigError(f"unknown model config keys: {sorted(unknown)}")
+        d = dict(d)
+        if "widths" in d:
+            d["widths"] = tuple(d["widths"])
+        return cls(**d)
+
+
+def int8_weights(w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Symmetric per-output-channel int8 quantisation: (integer weights as float, scale)."""
+    scale = w.detach().abs().flatten(1).amax(dim=1).clamp_min(1e-12) / INT8_MAX
+    q = torch.round(w / scale.view(-1, 1, 1, 1)).clamp(-INT8_MAX, INT8_MAX)
+    return q, scale
+
+
+class IntStem(nn.Module):
+    """4×4 stride-4 convolution with int8 weights; input is the raw uint8 tensor (as float).
+
+    y = (Σ q·w_int) · (s_w · input_scale) + b, the same arithmetic the exported integer matmul
+    does. Training sees the rounded weights; gradients pass straight through the rounding.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, input_scale: float):
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(out_channels, in_channels, STEM_KERNEL, STEM_KERNEL))
+        self.bias = nn.Parameter(torch.zeros(out_channels))
+        self.input_scale = input_scale
+        nn.init.kaiming_uniform_(self.weight, a=5**0.5)
+
+    def quantised(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(int8 weights (C_out, C_in, 4, 4), per-channel multiplier, bias) for export."""
+        q, scale = int8_weights(self.weight)
+        return q.to(torch.int8), (scale * self.input_scale).float(), self.bias.detach().float()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        q, scale = int8_weights(self.weight)
+        w_int = self.weight / scale.view(-1, 1, 1, 1)
+        w_int = w_int + (q - w_int).detach()  # straight-through estimator
+        acc = F.conv2d(x, w_int, stride=STEM_KERNEL)  # exact integers in float32
+        mult = (scale * self.input_scale).view(1, -1, 1, 1)
+        return acc * mult + self.bias.view(1, -1, 1, 1)
+
+
+def conv3(c_in: int, c_out: int, stride: int = 1) -> nn.Conv2d:
+    return nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1)
+
+
+class TTCNet(nn.Module):
+    """uint8 (N, C, 240, 240) -> (τ seconds (N,), R logits (N, 4), θ logits (N, 12))."""
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.config = config
+        c = config
+        c1, c2, c3, c4, c5 = c.widths
+        self.stem = IntStem(c.in_channels, c.stem_channels, c.input_scale)
+        self.conv1 = conv3(c.stem_channels, c1)
+        self.conv2 = conv3(c1, c2)
+        self.conv3 = conv3(c2, c3)
+        self.conv4 = conv3(c3, c4, stride=2)
+        self.conv5 = conv3(c4, c5)
+        self.conv6 = nn.Conv2d(c5, c.head_channels, 1)
+        flat = c.head_channels * c.final_size**2
+        self.hidden = nn.Linear(flat, c.hidden)
+        self.tau_head = nn.Linear(c.hidden, 1)
+        self.r_head = nn.Linear(c.hidden, c.n_r)
+        self.theta_head = nn.Linear(c.hidden, c.n_theta)
+
+    def body(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Everything after the stem: ``s`` is the stem's pre-activation (N, C0, 60, 60).
+
+        Max-pool before ELU: ELU is monotonic, so the result is the same and ELU runs on a
+        quarter of the values.
+        """
+        x = F.elu(F.max_pool2d(s, 2))  # 30×30
+        x = F.elu(self.conv1(x))
+        x = F.elu(F.max_pool2d(self.conv2(x), 2))  # 15×15
+        x = F.elu(self.conv3(x))
+        x = F.elu(self.conv4(x))  # 8×8
+        x = F.elu(self.conv5(x))
+        x = F.elu(self.conv6(x))
+        h = F.elu(self.hidden(x.flatten(1)))
+        tau = self.tau_head(h).squeeze(1) * self.config.tau_scale_s
+        return tau, self.r_head(h), self.theta_head(h)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.body(self.stem(x.float()))
+
+    @torch.no_grad()
+    def predict(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(τ, p(R), p(θ)) with the softmaxes applied, as the exported model returns them."""
+        tau, r, theta = self(x)
+        return tau, torch.softmax(r, dim=1), torch.softmax(theta, dim=1)
+
+
+def count_macs(config: ModelConfig) -> int:
+    """Multiply-accumulates of one forward pass (convolutions and linear layers)."""
+    c = config
+    c1, c2, c3, c4, c5 = c.widths
+    s60, s30, s15, s8 = c.input_size // 4, c.input_size // 8, c.input_size // 16, c.final_size
+    macs = s60**2 * c.stem_channels * c.in_channels * 16
+    macs += s30**2 * 9 * (c.stem_channels * c1 + c1 * c2)
+    macs += s15**2 * 9 * c2 * c3 + s8**2 * 9 * (c3 * c4 + c4 * c5) + s8**2 * c5 * c.head_channels
+    macs += c.head_channels * s8**2 * c.hidden + c.hidden * (1 + c.n_r + c.n_theta)
+    return macs

@@ -1,0 +1,60 @@
+"""The network: shapes, the config round trip, and the integer stem's exactness."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch", reason="torch is in the [train] extra")
+
+from edge_ttc.errors import ConfigError  # noqa: E402
+from edge_ttc.train.model import ModelConfig, TTCNet, count_macs  # noqa: E402
+
+
+def _patches(x: np.ndarray) -> np.ndarray:
+    """(C, H, W) -> (H/4·W/4, C·16): each 4×4 patch as one row, in conv-weight order."""
+    c, h, w = x.shape
+    return x.reshape(c, h // 4, 4, w // 4, 4).transpose(1, 3, 0, 2, 4).reshape(-1, c * 16)
+
+
+def test_shapes_and_softmax():
+    torch.manual_seed(0)
+    net = TTCNet(ModelConfig()).eval()
+    x = torch.randint(0, 256, (3, 20, 240, 240), dtype=torch.uint8)
+    tau, r, theta = net(x)
+    assert tau.shape == (3,) and r.shape == (3, 4) and theta.shape == (3, 12)
+    _, pr, pt = net.predict(x)
+    assert torch.allclose(pr.sum(1), torch.ones(3)) and torch.allclose(pt.sum(1), torch.ones(3))
+
+
+def test_stem_is_an_exact_integer_matmul():
+    """What training computes equals int8 weights × uint8 patches, integer-exact."""
+    torch.manual_seed(1)
+    net = TTCNet(ModelConfig())
+    rng = np.random.default_rng(0)
+    x = rng.integers(0, 256, (20, 240, 240)).astype(np.uint8)  # worst case: dense and large
+    q, mult, bias = net.stem.quantised()
+    assert q.dtype == torch.int8 and int(q.abs().max()) == 127
+    acc = _patches(x).astype(np.int64) @ q.numpy().reshape(q.shape[0], -1).T.astype(np.int64)
+    assert np.abs(acc).max() < 2**24  # float32 holds every such sum exactly
+    expect = (acc.astype(np.float32) * mult.numpy() + bias.numpy()).reshape(60, 60, -1)
+    got = net.stem(torch.from_numpy(x)[None].float()).detach().numpy()[0].transpose(1, 2, 0)
+    assert np.array_equal(got, expect)
+
+
+def test_stem_gradient_flows_through_rounding():
+    net = TTCNet(ModelConfig())
+    x = torch.randint(0, 256, (2, 20, 240, 240), dtype=torch.uint8)
+    tau, r, theta = net(x)
+    (tau.sum() + r.sum() + theta.sum()).backward()
+    assert net.stem.weight.grad is not None and net.stem.weight.grad.abs().sum() > 0
+
+
+def test_config_round_trip_and_validation():
+    cfg = ModelConfig(stem_channels=8, widths=(8, 8, 16, 16, 16))
+    assert ModelConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ConfigError, match="unknown"):
+        ModelConfig.from_dict({**cfg.to_dict(), "depth": 3})
+    with pytest.raises(ConfigError):
+        ModelConfig(widths=(8, 8))
+    assert 10e6 < count_macs(ModelConfig()) < 40e6
