@@ -148,7 +148,8 @@ class SerialLink:
         self.config = config
         self._opener = opener
         self._lock = threading.Lock()
-        self._wake = threading.Event()
+        self._wake = threading.Event()  # work for the writer thread
+        self._stop = threading.Event()  # close() only: ends backoff waits early
         self._closing = False
         self._thread: threading.Thread | None = None
         self._t0_ns = time.perf_counter_ns()
@@ -301,6 +302,7 @@ class SerialLink:
 
     def close(self) -> None:
         self._closing = True
+        self._stop.set()
         self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
@@ -321,19 +323,29 @@ class SerialLink:
     # ---- writer thread ----------------------------------------------------------------------
 
     def _run(self) -> None:
-        backoff = self.config.reconnect_min_s
-        next_hello = time.monotonic() + self.config.hello_interval_s
+        cfg = self.config
+        backoff = cfg.reconnect_min_s
+        written_at_connect: int | None = None  # frames_written when this connection opened
+        next_hello = time.monotonic() + cfg.hello_interval_s
         while not self._closing:
             self._close_dead()
             if self._port is None:
-                if not self._connect():
-                    self._wake.wait(backoff)
-                    self._wake.clear()
-                    backoff = min(backoff * 2, self.config.reconnect_max_s)
+                if written_at_connect is not None:  # a connection was just lost
+                    # Reset the backoff only if the lost connection carried frames: a port
+                    # that opens but fails every write must not be reopened in a tight loop.
+                    worked = self._n["frames_written"] > written_at_connect
+                    backoff = cfg.reconnect_min_s if worked else \
+                        min(backoff * 2, cfg.reconnect_max_s)
+                    written_at_connect = None
+                    self._stop.wait(backoff)
                     continue
-                backoff = self.config.reconnect_min_s
-            if self.config.hello_interval_s and time.monotonic() >= next_hello:
-                next_hello = time.monotonic() + self.config.hello_interval_s
+                if not self._connect():
+                    self._stop.wait(backoff)  # send() cannot cut this short, only close()
+                    backoff = min(backoff * 2, cfg.reconnect_max_s)
+                    continue
+                written_at_connect = self._n["frames_written"]
+            if cfg.hello_interval_s and time.monotonic() >= next_hello:
+                next_hello = time.monotonic() + cfg.hello_interval_s
                 with self._lock:
                     self._enqueue(False, codec.pack(self._hello(), 0, self._now_us()))
             self._wake.clear()
@@ -341,8 +353,8 @@ class SerialLink:
             if state == "blocked":
                 self._wait_writable()
             elif state == "idle":
-                timeout = max(0.0, next_hello - time.monotonic()) \
-                    if self.config.hello_interval_s else None
+                timeout = max(0.0, next_hello - time.monotonic()) if cfg.hello_interval_s \
+                    else None
                 self._wake.wait(timeout)
 
     def _now_us(self) -> int:
