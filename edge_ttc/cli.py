@@ -18,6 +18,8 @@ from edge_ttc.errors import EdgeTTCError
 # name -> module. Order is the order of --help: the pipeline's story, input to output.
 COMMANDS: dict[str, str] = {
     "info": "edge_ttc.events.cli",
+    "simulate": "edge_ttc.sim.cli",
+    "show": "edge_ttc.sim.show",
     "listen": "firmware_bridge.cli",
 }
 

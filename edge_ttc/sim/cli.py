@@ -1,0 +1,69 @@
+"""`edge-ttc simulate`: a set of simulated ball drops or dart shots, one folder each."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from edge_ttc.errors import ConfigError
+
+HELP = "simulate ball drops or dart shots as DVS recordings with exact ground truth"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--object", choices=("ball", "dart"), required=True)
+    parser.add_argument("--count", type=int, required=True, help="recordings to simulate")
+    parser.add_argument("--seed", type=int, required=True,
+                        help="set seed: recording i gets a seed derived from (seed, i)")
+    parser.add_argument("--out", required=True, help="output folder (one sub-folder each)")
+    parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    parser.add_argument("--noise", choices=("none", "default", "high"), default="default",
+                        help="background activity and hot pixels preset (default: default)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE",
+                        help="override a simulator knob, e.g. dvs.threshold_on=0.3 "
+                             "(repeatable; `--set help=1` lists the keys)")
+
+
+def _progress(start: float):
+    tty = sys.stderr.isatty()
+
+    def report(done: int, total: int) -> None:
+        elapsed = time.perf_counter() - start
+        rate = done / elapsed if elapsed > 0 else 0.0
+        eta = (total - done) / rate if rate > 0 else 0.0
+        width = 30
+        bar = "#" * int(width * done / total) + "-" * (width - int(width * done / total))
+        line = (f"simulate [{bar}] {done}/{total} recordings, {rate:.2f}/s, "
+                f"elapsed {elapsed:.0f} s, eta {eta:.0f} s")
+        if tty:
+            print("\r" + line, end="\n" if done == total else "", file=sys.stderr, flush=True)
+        elif done == total or done % max(total // 20, 1) == 0:
+            print(line, file=sys.stderr, flush=True)
+
+    return report
+
+
+def run(args) -> int:
+    from edge_ttc.sim.config import SimConfig, apply_overrides, known_keys, with_noise
+    from edge_ttc.sim.recording import simulate_set
+
+    if any(o.strip().startswith("help") for o in args.overrides):
+        print("\n".join(known_keys()))
+        return 0
+    if args.count < 1:
+        raise ConfigError(f"--count must be >= 1, got {args.count}")
+    if args.workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    cfg = with_noise(SimConfig(object=args.object), args.noise)
+    cfg = apply_overrides(cfg, args.overrides)
+    if cfg.object != args.object:
+        raise ConfigError("--set object=... conflicts with --object; use --object")
+    start = time.perf_counter()
+    index = simulate_set(cfg, args.count, args.seed, args.out, workers=args.workers,
+                         progress=_progress(start))
+    n_ev = sum(r["events"] for r in index["recordings"])
+    print(f"wrote {args.count} {args.object} recordings ({n_ev} events) to {args.out} "
+          f"in {time.perf_counter() - start:.1f} s", file=sys.stderr)
+    return 0

@@ -1,0 +1,307 @@
+"""One simulated recording end to end, the recording folder format, and sets of recordings.
+
+A recording folder holds ``events.raw`` (EVT 3.0, the project's writer), ``trajectory.csv``
+(``t_us,x_m,y_m,z_m`` of the object centre at ``scene.trajectory_rate_hz``) and
+``recording.json`` (geometry, intrinsics, object, impact, pixel model, seeds, full config).
+A set is a folder of recording folders plus ``index.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from edge_ttc import __version__
+from edge_ttc.bins import R_EDGES_M, THETA_EDGES_DEG
+from edge_ttc.errors import EdgeTTCError
+from edge_ttc.events import EVENT_DTYPE
+from edge_ttc.sim import pixel, render
+from edge_ttc.sim.camera import Camera, ray_maps
+from edge_ttc.sim.config import SimConfig, from_dict
+from edge_ttc.sim.scene import Scene, recording_seed, sample_scene, streams
+
+SIMULATOR_VERSION = f"edge_ttc.sim 1 (edge-ttc {__version__})"
+GRID_US = 5.0  # resolution at which the image motion is measured to place the sub-steps
+RECORDING_FILES = ("events.raw", "trajectory.csv", "recording.json")
+
+
+class SimulationError(EdgeTTCError):
+    """A recording could not be simulated or written."""
+
+
+@dataclass(frozen=True)
+class SimResult:
+    events: np.ndarray
+    scene: Scene
+    meta: dict
+    traj_t_us: np.ndarray
+    traj_pos: np.ndarray
+
+
+@lru_cache(maxsize=4)
+def _sensor(seed: int, width: int, height: int, dvs):
+    maps = pixel.sensor_maps(seed, width, height, dvs)
+    for m in maps:
+        m.setflags(write=False)
+    return maps
+
+
+def image_motion(cam: Camera, shape, geom: np.ndarray) -> np.ndarray:
+    """Per interval of ``geom`` rows, a bound (px) on how far the silhouette moved.
+
+    Edges of a sphere's image move at most by its projected centre's displacement plus the
+    change of its projected radius; a capsule's outline (the hull of its end spheres) at most
+    by the larger of its two spheres'.
+    """
+    f = 0.5 * (cam.fx + cam.fy)
+    motion = np.zeros(max(geom.shape[0] - 1, 0))
+    for off in (render.GA, render.GB):
+        c = geom[:, off:off + 3]
+        z = np.maximum(c[:, 2], 1e-9)
+        u, v = cam.project(np.column_stack([c[:, 0], c[:, 1], z]))
+        r = f * shape.radius_m / z
+        motion = np.maximum(motion, np.hypot(np.diff(u), np.diff(v)) + np.abs(np.diff(r)))
+    return motion
+
+
+def substep_times(scene: Scene, cam: Camera, cfg: SimConfig, t_near: float) -> np.ndarray:
+    """Sub-step times (µs): the silhouette moves at most ``max_px_per_step`` between two.
+
+    Image motion is measured on a fine grid (``image_motion``) while the object is in view;
+    sub-steps sit at equal increments of the accumulated motion, never further apart than
+    ``max_substep_us`` nor closer than ``min_substep_us``.
+    """
+    dvs = cfg.dvs
+    tr = scene.trajectory
+    t_end = scene.t_end_us
+    t_a = max(tr.t_appear_us, 0.0)
+    steps = [np.arange(0.0, t_end, dvs.max_substep_us), np.array([t_a, t_near, t_end])]
+    if t_near > t_a:
+        grid = np.arange(t_a, t_near + GRID_US, GRID_US)
+        grid[-1] = min(grid[-1], t_near)
+        pos, vel = tr.state(grid)
+        geom = render.geometry_rows(scene.shape, pos, vel)
+        seen = pixel_boxes_nonempty(cam, geom)
+        motion = image_motion(cam, scene.shape, geom)
+        motion[~(seen[:-1] | seen[1:])] = 0.0
+        dist = np.concatenate([[0.0], np.cumsum(motion)])
+        targets = np.arange(dvs.max_px_per_step, dist[-1], dvs.max_px_per_step)
+        steps.append(np.interp(targets, dist, grid))
+    t = np.concatenate(steps)
+    q = dvs.min_substep_us
+    if q > 0:
+        t = np.round(t / q) * q
+    return np.unique(np.clip(t, 0.0, t_end))
+
+
+def pixel_boxes_nonempty(cam: Camera, geom: np.ndarray) -> np.ndarray:
+    box = render.pixel_boxes(cam, geom, margin=1.0)
+    return box[:, 2] > box[:, 0]
+
+
+def _step_geometry(scene: Scene, cam: Camera, t_steps: np.ndarray, t_near: float):
+    tr = scene.trajectory
+    t_geo = np.minimum(t_steps, t_near)
+    pos, vel = tr.state(t_geo)
+    present = (t_steps >= tr.t_appear_us).astype(np.float64)
+    geom = render.geometry_rows(scene.shape, pos, vel, present)
+    boxes = render.pixel_boxes(cam, geom)
+    moving = np.zeros(t_steps.size, dtype=np.bool_)
+    moving[1:] = (present[1:] != present[:-1]) | ((present[1:] > 0) & (t_steps[:-1] < t_near))
+    motion = np.concatenate([[0.0], np.cumsum(image_motion(cam, scene.shape, geom))])
+    # An appearing object is a jump no motion bound covers: make every pixel look again.
+    jumps = np.nonzero(present[1:] != present[:-1])[0] + 1
+    for j in jumps:
+        motion[j:] += 1e9
+    return geom, boxes, moving, motion
+
+
+def simulate(cfg: SimConfig, set_seed: int, index: int, skip: bool = True) -> SimResult:
+    """Simulate recording ``index`` of the set seeded ``set_seed`` (pure: nothing written).
+
+    ``skip=False`` visits every pixel of each sub-step's region (a check on the optimisation;
+    the events are the same).
+    """
+    seed = recording_seed(set_seed, index)
+    rng = streams(seed)
+    scene = sample_scene(cfg, rng["scene"])
+    cam = Camera.from_config(cfg.camera)
+    dvs = cfg.dvs
+    sc = cfg.scene
+    sensor_seed = dvs.sensor_seed if dvs.sensor_seed >= 0 else int(set_seed)
+    c_on, c_off, hot = _sensor(sensor_seed, cam.width, cam.height, dvs)
+    maps = ray_maps(cam)
+    bg = render.background(cfg.object, cam, scene.background_mean, sc, rng["texture"])
+    illum = render.illumination(cam, scene.lux, dvs.lux_ref, sc.vignetting)
+
+    t_near = max(scene.t_near_us(sc.z_near_m), scene.trajectory.t_appear_us)
+    t_steps = substep_times(scene, cam, cfg, t_near)
+    geom, boxes, moving, motion = _step_geometry(scene, cam, t_steps, t_near)
+    refl0 = bg
+    if geom[0, render.G_PRESENT] > 0:
+        refl0 = render.render_frame(geom[0], maps.dx, maps.dy, maps.dz, maps.px_per_rad, bg,
+                                    scene.body_reflectance, scene.tip_reflectance)
+    lf = np.log(refl0 * illum + dvs.dark_level)
+    lref = lf.copy()
+    if dvs.random_initial_ref:
+        u = rng["pixels"].random(lf.shape)
+        lref -= u * (c_on + c_off) - c_off  # uniform in (-c_off, c_on) below the level
+    tblock = np.full(lf.shape, -np.inf)
+    dnext = np.full(lf.shape, -np.inf)
+    et, ex, ey, ep, n = pixel.run_pixels(
+        t_steps, geom, boxes, moving, motion, maps.dx, maps.dy, maps.dz, maps.px_per_rad, bg,
+        illum, scene.body_reflectance, scene.tip_reflectance, dvs.dark_level,
+        lf, lref, tblock, dnext, c_on, c_off, dvs.cutoff_hz, dvs.cutoff_min_fraction,
+        dvs.refractory_us, dvs.settle_eps, 1 << 16, skip)
+    obj = np.empty(n, dtype=EVENT_DTYPE)
+    obj["t"], obj["x"], obj["y"], obj["p"] = et[:n], ex[:n], ey[:n], ep[:n]
+
+    ba_rate = effective_ba_rate(dvs, scene.lux)
+    noise = pixel.noise_events(rng["noise"], cam.width, cam.height, 0.0, scene.t_end_us,
+                               ba_rate, dvs.ba_on_fraction, hot, dvs.hot_pixel_rate_hz)
+    events = np.concatenate([obj, noise])
+    events = events[np.argsort(events["t"], kind="stable")]
+
+    t_traj, p_traj = scene.trajectory.samples(sc.trajectory_rate_hz)
+    meta = _metadata(cfg, scene, cam, seed, set_seed, index, sensor_seed, hot.size, ba_rate,
+                     t_near, obj, noise.size, t_steps.size)
+    return SimResult(events, scene, meta, t_traj, p_traj)
+
+
+def effective_ba_rate(dvs, lux: float) -> float:
+    """Background activity per pixel at this illumination (more in dim light)."""
+    return dvs.ba_rate_hz * (dvs.lux_ref / lux) ** dvs.ba_illum_exponent
+
+
+def _finite(values):
+    return [None if math.isinf(v) else v for v in values]
+
+
+def _metadata(cfg, scene: Scene, cam, seed, set_seed, index, sensor_seed, n_hot, ba_rate,
+              t_near, obj_events, n_noise, n_steps) -> dict:
+    tr = scene.trajectory
+    p0, v0 = tr.state(tr.t_start_us)
+    smin, smax = tr.speed_range()
+    dvs = dict(cfg.to_dict()["dvs"])
+    dvs.update({"sensor_seed_used": sensor_seed, "n_hot_pixels": int(n_hot),
+                "ba_rate_hz_effective": ba_rate,
+                "model": "log intensity, mismatch, refractory, interpolated timestamps, "
+                         "intensity-dependent low-pass, Poisson background, hot pixels"})
+    obj = scene.shape.to_dict()
+    obj.update({"body_reflectance": scene.body_reflectance,
+                "tip_reflectance": scene.tip_reflectance})
+    return {
+        "format": "edge-ttc simulated recording 1",
+        "simulator_version": SIMULATOR_VERSION,
+        "seed": seed, "set_seed": int(set_seed), "index": int(index),
+        "object": obj,
+        "camera": cam.to_dict(),
+        "impact": scene.impact(),
+        "flight": {
+            "t_start_us": tr.t_start_us,
+            "duration_s": (tr.t_impact_us - tr.t_start_us) * 1e-6,
+            "start_m": [float(v) for v in p0], "start_velocity_mps": [float(v) for v in v0],
+            "speed_min_mps": smin, "speed_max_mps": smax,
+            "gravity_axis": "-Z" if scene.kind == "ball" else "+Y",
+        },
+        "t_first_event_us": int(obj_events["t"].min()) if obj_events.size else None,
+        "t_appear_us": tr.t_appear_us,
+        "t_near_us": t_near,
+        "duration_us": scene.t_end_us,
+        "lighting": {"lux": scene.lux, "background_mean_reflectance": scene.background_mean},
+        "dvs": dvs,
+        "events": {"file": "events.raw", "format": "evt3", "count": int(obj_events.size + n_noise),
+                   "object_events": int(obj_events.size), "noise_events": int(n_noise),
+                   "substeps": int(n_steps)},
+        "trajectory": {"file": "trajectory.csv", "rate_hz": cfg.scene.trajectory_rate_hz,
+                       "columns": ["t_us", "x_m", "y_m", "z_m"], "point": "object centre"},
+        "bins": {"r_edges_m": _finite(R_EDGES_M), "theta_edges_deg": list(THETA_EDGES_DEG)},
+        "config": cfg.to_dict(),
+    }
+
+
+def write_recording(folder: str | os.PathLike, result: SimResult) -> Path:
+    """Write the three files of a recording folder (created if needed)."""
+    from edge_ttc.events import write_events
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    cam = result.meta["camera"]
+    write_events(folder / "events.raw", result.events, cam["width"], cam["height"], format="evt3")
+    rows = np.column_stack([result.traj_t_us.astype(np.float64), result.traj_pos])
+    np.savetxt(folder / "trajectory.csv", rows, delimiter=",", header="t_us,x_m,y_m,z_m",
+               comments="", fmt=["%d", "%.9f", "%.9f", "%.9f"])
+    (folder / "recording.json").write_text(json.dumps(result.meta, indent=2) + "\n")
+    return folder
+
+
+def load_recording(folder: str | os.PathLike) -> tuple[dict, np.ndarray, np.ndarray]:
+    """(recording.json, trajectory t_us, trajectory positions) of a recording folder."""
+    folder = Path(folder)
+    for name in ("recording.json", "trajectory.csv"):
+        if not (folder / name).is_file():
+            raise SimulationError(f"{folder}: not a recording folder (no {name})")
+    try:
+        meta = json.loads((folder / "recording.json").read_text())
+        data = np.loadtxt(folder / "trajectory.csv", delimiter=",", skiprows=1, ndmin=2)
+    except (ValueError, OSError) as exc:
+        raise SimulationError(f"{folder}: unreadable recording files: {exc}") from None
+    if data.shape[1] != 4:
+        raise SimulationError(f"{folder / 'trajectory.csv'}: expected 4 columns t_us,x_m,y_m,z_m")
+    return meta, data[:, 0], data[:, 1:]
+
+
+def recording_name(kind: str, index: int) -> str:
+    return f"{kind}_{index:05d}"
+
+
+def _one(args) -> dict:
+    cfg_dict, set_seed, index, out = args
+    cfg = from_dict(cfg_dict)
+    result = simulate(cfg, set_seed, index)
+    name = recording_name(cfg.object, index)
+    write_recording(Path(out) / name, result)
+    m = result.meta
+    return {"name": name, "index": index, "seed": m["seed"], "impact": m["impact"],
+            "flight_s": m["flight"]["duration_s"], "events": m["events"]["count"],
+            "object_events": m["events"]["object_events"],
+            "t_first_event_us": m["t_first_event_us"], "duration_us": m["duration_us"]}
+
+
+def simulate_set(cfg: SimConfig, count: int, seed: int, out: str | os.PathLike,
+                 workers: int = 1, progress: Callable[[int, int], None] | None = None) -> dict:
+    """Simulate ``count`` recordings into ``out``; the same seed gives the same files whatever
+    ``workers`` is (each recording's seed depends only on (seed, index))."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [(cfg.to_dict(), int(seed), i, str(out)) for i in range(count)]
+    entries: list[dict] = []
+    if workers <= 1:
+        for job in jobs:
+            entries.append(_one(job))
+            if progress:
+                progress(len(entries), count)
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        ctx = mp.get_context("spawn")  # fresh interpreters: no forked numba or thread state
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = [pool.submit(_one, job) for job in jobs]
+            for fut in as_completed(futures):
+                entries.append(fut.result())
+                if progress:
+                    progress(len(entries), count)
+    entries.sort(key=lambda e: e["index"])
+    index = {"format": "edge-ttc simulated set 1", "simulator_version": SIMULATOR_VERSION,
+             "object": cfg.object, "count": count, "seed": int(seed),
+             "config": cfg.to_dict(), "recordings": entries}
+    (out / "index.json").write_text(json.dumps(index, indent=2) + "\n")
+    return index
