@@ -67,8 +67,6 @@ def cobs_decode(data: bytes | bytearray | memoryview) -> bytes:
 
 
 _CRC = struct.Struct("<H")
-_SEQ = struct.Struct("<H")
-_SEQ_OFFSET = proto.HEADER_OFFSETS["seq"]
 
 
 @dataclass(frozen=True)
@@ -91,31 +89,33 @@ def _build_codecs() -> tuple[dict[type, _Codec], dict[int, _Codec]]:
 _BY_CLASS, _BY_TYPE = _build_codecs()
 
 
-def pack(msg: proto.Message, seq: int | None = None, t_us: int | None = None) -> bytearray:
+def pack(msg: proto.Message, seq: int | None = None, t_us: int | None = None) -> bytes:
     """Header + body of a frame, unframed: validates every field against its wire type."""
     codec = _BY_CLASS.get(type(msg))
     if codec is None:
         raise ProtocolError(f"not a protocol message: {type(msg).__name__}")
     s = (msg.seq if seq is None else seq) & 0xFFFF
     t = (msg.t_us if t_us is None else t_us) & 0xFFFFFFFF
-    raw = bytearray(codec.spec.payload_size - proto.CRC_SIZE)
     try:
-        codec.packer.pack_into(raw, 0, proto.PROTOCOL_VERSION, codec.spec.type_id, s, t,
-                               *codec.getter(msg))
+        return codec.packer.pack(proto.PROTOCOL_VERSION, codec.spec.type_id, s, t,
+                                 *codec.getter(msg))
     except struct.error as exc:
         why = _out_of_range(msg, codec.spec)
         raise ProtocolError(f"{codec.spec.name}: {why} ({exc})") from None
-    return raw
 
 
-def set_seq(raw: bytearray, seq: int) -> None:
-    """Stamp the sequence number into a packed frame (the link numbers frames as it writes)."""
-    _SEQ.pack_into(raw, _SEQ_OFFSET, seq & 0xFFFF)
-
-
-def finish(raw: bytes | bytearray) -> bytes:
+def finish(raw: bytes) -> bytes:
     """Packed header + body -> wire frame: append the CRC, COBS-encode, add the delimiter."""
-    return cobs_encode(raw + _CRC.pack(crc_hqx(raw, proto.CRC_INIT))) + b"\x00"
+    payload = raw + _CRC.pack(crc_hqx(raw, proto.CRC_INIT))
+    if len(payload) >= 254:
+        return cobs_encode(payload) + b"\x00"
+    # Every payload of this protocol is this short: no 0xFF blocks, one code per zero.
+    out = bytearray()
+    for chunk in payload.split(b"\x00"):
+        out.append(len(chunk) + 1)
+        out += chunk
+    out.append(0)
+    return bytes(out)
 
 
 def encode(msg: proto.Message, seq: int | None = None, t_us: int | None = None) -> bytes:

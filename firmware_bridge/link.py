@@ -18,6 +18,10 @@ How a frame leaves:
 
 Ports that pyserial opens from a URL without a POSIX descriptor (``loop://``, ``socket://``)
 are written only by the writer thread, so ``send()`` stays non-blocking for them too.
+
+Timing for the runtime: ``link.last_send_ns`` is what the last ``send()`` cost (pack, encode,
+write or enqueue), ``link.stats.send_ns_max`` the worst so far; ``benchmarks/bench_serial.py``
+measures the distribution on a pty.
 """
 
 from __future__ import annotations
@@ -158,7 +162,8 @@ class SerialLink:
         self._port: Any = None
         self._fd: int | None = None
         self._dead: list[Any] = []  # ports to close in the writer thread
-        self._queue: collections.deque[tuple[bool, bytearray]] = collections.deque()
+        # Backlog of (is_alert, message, t_us): encoded when written, with the seq of then.
+        self._queue: collections.deque[tuple[bool, proto.Message, int]] = collections.deque()
         self._partial: memoryview | None = None
         self._partial_alert = False
         self._hello_due = False
@@ -176,14 +181,15 @@ class SerialLink:
     def send(self, msg: proto.Message) -> Sent:
         """Hand a frame to the port without blocking. Raises only ProtocolError (a bad message)."""
         t0 = time.perf_counter_ns()
-        raw = codec.pack(msg, 0, (t0 - self._t0_ns) // 1000)
+        t_us = (t0 - self._t0_ns) // 1000
         alert = type(msg) is proto.Alert
         with self._lock:
             if self._fd is not None and self._partial is None and not self._queue \
                     and not self._hello_due:
-                result = self._write_direct(raw, alert)
+                result = self._write_direct(msg, t_us, alert)
             else:
-                result = self._enqueue(alert, raw)
+                codec.pack(msg)  # reject a bad message here, not later in the writer thread
+                result = self._enqueue(alert, msg, t_us)
         if result is not Sent.WRITTEN:
             self._wake.set()
         dt = time.perf_counter_ns() - t0
@@ -214,18 +220,17 @@ class SerialLink:
                 last_error=self._last_error, send_ns_last=self.last_send_ns,
                 send_ns_max=self._send_ns_max, **self._n)
 
-    def _write_direct(self, raw: bytearray, alert: bool) -> Sent:
-        codec.set_seq(raw, self._seq)
-        frame = codec.finish(raw)
+    def _write_direct(self, msg: proto.Message, t_us: int, alert: bool) -> Sent:
+        frame = codec.encode(msg, self._seq, t_us)
         try:
             n = os.write(self._fd, frame)  # type: ignore[arg-type]
         except BlockingIOError:
             n = 0
         except _GONE as exc:
             self._lose_port(exc)
-            return self._enqueue(alert, raw)
+            return self._enqueue(alert, msg, t_us)
         if n == 0:
-            return self._enqueue(alert, raw)
+            return self._enqueue(alert, msg, t_us)
         self._seq = (self._seq + 1) & 0xFFFF
         if n == len(frame):
             self._count_written(frame, alert)
@@ -234,10 +239,10 @@ class SerialLink:
         self._n["bytes_written"] += n
         return Sent.QUEUED
 
-    def _enqueue(self, alert: bool, raw: bytearray) -> Sent:
+    def _enqueue(self, alert: bool, msg: proto.Message, t_us: int) -> Sent:
         q = self._queue
         if len(q) >= self.config.queue_frames:
-            for i, (is_alert, _) in enumerate(q):
+            for i, (is_alert, _, _) in enumerate(q):
                 if not is_alert:
                     del q[i]
                     self._n["dropped_heartbeats"] += 1
@@ -248,7 +253,7 @@ class SerialLink:
                     return Sent.DROPPED
                 q.popleft()
                 self._n["dropped_alerts"] += 1
-        q.append((alert, raw))
+        q.append((alert, msg, t_us))
         if len(q) > self._n["queue_high_water"]:
             self._n["queue_high_water"] = len(q)
         return Sent.QUEUED
@@ -300,7 +305,10 @@ class SerialLink:
             time.sleep(0.002)
         return False
 
-    def close(self) -> None:
+    def close(self, flush_s: float = 0.0) -> None:
+        """Stop the writer thread and close the port; frames still queued count as dropped."""
+        if flush_s > 0 and self._thread is not None:
+            self.flush(flush_s)
         self._closing = True
         self._stop.set()
         self._wake.set()
@@ -310,6 +318,12 @@ class SerialLink:
         with self._lock:
             ports = [*self._dead, self._port]
             self._dead, self._port, self._fd = [], None, None
+            for alert, _, _ in self._queue:
+                self._n["dropped_alerts" if alert else "dropped_heartbeats"] += 1
+            self._queue.clear()
+            if self._partial is not None:
+                self._n["frames_cut"] += 1
+                self._partial = None
         for port in ports:
             _close_quietly(port)
 
@@ -347,7 +361,7 @@ class SerialLink:
             if cfg.hello_interval_s and time.monotonic() >= next_hello:
                 next_hello = time.monotonic() + cfg.hello_interval_s
                 with self._lock:
-                    self._enqueue(False, codec.pack(self._hello(), 0, self._now_us()))
+                    self._enqueue(False, self._hello(), self._now_us())
             self._wake.clear()
             state = self._drain()
             if state == "blocked":
@@ -381,15 +395,15 @@ class SerialLink:
         """Under the lock: the next frame to put on the wire, HELLO first after a connect."""
         if self._hello_due:
             self._hello_due = False
-            raw, alert, lead = codec.pack(self._hello(), 0, self._now_us()), False, b"\x00"
+            msg, alert, t_us, lead = self._hello(), False, self._now_us(), b"\x00"
         elif self._queue:
-            alert, raw = self._queue.popleft()
+            alert, msg, t_us = self._queue.popleft()
             lead = b""
         else:
             return None
-        codec.set_seq(raw, self._seq)
+        frame = codec.encode(msg, self._seq, t_us)
         self._seq = (self._seq + 1) & 0xFFFF
-        return lead + codec.finish(raw), alert
+        return lead + frame, alert
 
     def _drain(self) -> str:
         if self._fd is None:

@@ -217,3 +217,15 @@ def test_port_missing_at_start_then_appearing(tmp_path):
         link.close()
         os.close(slave)
         os.close(master)
+
+
+def test_frames_left_at_close_are_counted_as_dropped():
+    link = SerialLink(LinkConfig("/nonexistent/ttyEDGE", hello_interval_s=0, queue_frames=8,
+                                 reconnect_min_s=0.01, reconnect_max_s=0.02))
+    link.start()
+    for i in range(5):
+        link.send(_alert(i))
+    link.send(_status(0))
+    link.close()
+    st = link.stats
+    assert (st.dropped_alerts, st.dropped_heartbeats, st.queued) == (5, 1, 0)
