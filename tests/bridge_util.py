@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import ClassVar
 
 from firmware_bridge import gen_header
 from firmware_bridge import protocol as proto
@@ -142,11 +143,22 @@ def listener_cmd(kind: str, c_exe: Path | None, port: str) -> list[str]:
 class Listener:
     """A listener in its own process (a reader thread here would see GIL delays of 4-60 ms)."""
 
+    live: ClassVar[list[Listener]] = []  # killed by kill_leftovers() if a test fails half way
+
     def __init__(self, cmd: list[str], out: Path, stdin: int | None = None):
         self.out = out
         self._fh = open(out, "wb")  # noqa: SIM115 - lives as long as the process
         self.proc = subprocess.Popen(cmd, stdin=stdin, stdout=self._fh, stderr=subprocess.PIPE,
                                      cwd=REPO)
+        Listener.live.append(self)
+
+    @classmethod
+    def kill_leftovers(cls) -> None:
+        for lst in cls.live:
+            if lst.proc.poll() is None:
+                lst.proc.kill()
+                lst.proc.wait()
+        cls.live.clear()
 
     def lines(self) -> list[dict]:
         text = self.out.read_text() if self.out.exists() else ""

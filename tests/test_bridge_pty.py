@@ -28,6 +28,12 @@ def c_listener(tmp_path_factory) -> Path | None:
     return build_listener(CCS[0], tmp_path_factory.mktemp("pty_c")) if CCS else None
 
 
+@pytest.fixture(autouse=True)
+def _no_leftover_listeners():
+    yield
+    Listener.kill_leftovers()
+
+
 @pytest.fixture(params=["c", "python"])
 def kind(request, c_listener):
     if request.param == "c" and c_listener is None:
