@@ -19,7 +19,7 @@ from firmware_bridge.cli import record
 
 REPO = Path(__file__).resolve().parents[1]
 C_DIR = gen_header.HERE / "c"
-CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wconversion", "-Wshadow"]
 SANFLAGS = ["-O1", "-g", "-fno-omit-frame-pointer", "-fsanitize=address,undefined",
             "-fno-sanitize-recover=all"]
 

@@ -1,7 +1,7 @@
 # Host build of the C decoder and the listener:  make -C firmware_bridge/c [CC=clang] [asan]
 CC ?= cc
-CFLAGS ?= -std=c99 -Wall -Wextra -Werror -pedantic -O2
-SANFLAGS = -std=c99 -Wall -Wextra -Werror -pedantic -O1 -g -fno-omit-frame-pointer \
+CFLAGS ?= -std=c99 -Wall -Wextra -Werror -pedantic -Wconversion -Wshadow -O2
+SANFLAGS = -std=c99 -Wall -Wextra -Werror -pedantic -Wconversion -O1 -g -fno-omit-frame-pointer \
            -fsanitize=address,undefined -fno-sanitize-recover=all
 BUILD ?= build
 SRC = listen.c edge_ttc_link.c

@@ -11,7 +11,8 @@ uint16_t etl_crc16_update(uint16_t crc, uint8_t byte) {
     int i;
     crc ^= (uint16_t)((uint16_t)byte << 8);
     for (i = 0; i < 8; i++) {
-        crc = (crc & 0x8000u) ? (uint16_t)((crc << 1) ^ ETL_CRC_POLY) : (uint16_t)(crc << 1);
+        unsigned shifted = (unsigned)crc << 1;
+        crc = (uint16_t)((crc & 0x8000u) ? (shifted ^ ETL_CRC_POLY) : shifted);
     }
     return crc;
 }
