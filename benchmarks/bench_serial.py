@@ -4,7 +4,8 @@
 
 Every writer writes the same pty's slave; a reader in another process drains the master (a
 reader thread here would compete for the GIL) and reports the bytes it got, so every frame is
-accounted for. Sends are paced at --rate per second like the real-time loop (0: back to back).
+accounted for. Ticks are paced at --rate per second like the real-time loop (0: back to back);
+each tick times every writer once, in rotating order, so all of them see the same load.
 Figures, in µs per frame:
   encode_only   codec.encode() of an ALERT: pack, CRC, COBS (no I/O), back to back and paced
   os_write      os.write() of a pre-encoded frame: the OS floor (never blocks when paced)
@@ -60,9 +61,13 @@ def _summary(ns: list[int]) -> dict[str, float]:
             "max_us": round(s[-1] / 1e3, 2), "n": len(s)}
 
 
-def _timed(fn: Callable[[int], object], n: int, rate: float) -> list[int]:
+def _interleaved(fns: dict[str, Callable[[int], object]], n: int, rate: float
+                 ) -> dict[str, list[int]]:
+    """Time every fn once per tick, in a rotating order: all see the same machine load, and
+    each takes its turn at being first after the sleep (caches cold)."""
+    names = list(fns)
+    out = {k: [0] * n for k in names}
     period = 1.0 / rate if rate > 0 else 0.0
-    out = [0] * n
     next_t = time.perf_counter()
     for i in range(n):
         if period:
@@ -70,9 +75,12 @@ def _timed(fn: Callable[[int], object], n: int, rate: float) -> list[int]:
             delay = next_t - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
-        t0 = time.perf_counter_ns()
-        fn(i)
-        out[i] = time.perf_counter_ns() - t0
+        r = i % len(names)
+        for name in names[r:] + names[:r]:
+            fn = fns[name]
+            t0 = time.perf_counter_ns()
+            fn(i)
+            out[name][i] = time.perf_counter_ns() - t0
     return out
 
 
@@ -84,21 +92,9 @@ def run(count: int, rate: float) -> dict:
     os.close(master)
     alerts = _alerts(count)
     frames = [encode(a, seq=i) for i, a in enumerate(alerts)]
-    written = 0
-
-    enc = _timed(lambda i: encode(alerts[i], seq=i), count, 0)
-    enc_paced = _timed(lambda i: encode(alerts[i], seq=i), count, rate)
 
     fd = os.open(path, os.O_WRONLY | os.O_NOCTTY)  # blocking, so --rate 0 cannot fail it
-    raw = _timed(lambda i: os.write(fd, frames[i]), count, rate)
-    os.close(fd)
-    written += sum(len(f) for f in frames)
-
     ser = serial.Serial(path, 921600)
-    pys = _timed(lambda i: ser.write(frames[i]), count, rate)
-    ser.close()
-    written += sum(len(f) for f in frames)
-
     link = SerialLink(LinkConfig(path, hello_interval_s=0))
     if not link.start(wait_connected_s=5.0):
         raise SystemExit(f"link could not open {path}")
@@ -110,27 +106,35 @@ def run(count: int, rate: float) -> dict:
         outcomes[link.send(alerts[i]).name] += 1
         internal.append(link.last_send_ns)
 
-    snd = _timed(send, count, rate)
+    burst = _interleaved({"encode_only": lambda i: encode(alerts[i], seq=i)}, count, 0)
+    t = _interleaved({
+        "encode_only_paced": lambda i: encode(alerts[i], seq=i),
+        "os_write": lambda i: os.write(fd, frames[i]),
+        "pyserial_write": lambda i: ser.write(frames[i]),
+        "link_send": send,
+    }, count, rate)
     link.flush(5.0)
     link.close()
+    ser.close()
+    os.close(fd)
     stats = link.stats
-    written += stats.bytes_written
+    written = 2 * sum(len(f) for f in frames) + stats.bytes_written
     os.close(slave)
     got = int(reader.communicate(timeout=30)[0])
 
-    med_raw = statistics.median(raw)
+    med_raw = statistics.median(t["os_write"])
     return {
         "benchmark": "serial",
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(),
+                    "loadavg_1min": round(os.getloadavg()[0], 2)},
         "count": count, "rate_hz": rate, "alert_wire_bytes": len(frames[0]),
-        "encode_only": _summary(enc),
-        "encode_only_paced": _summary(enc_paced),
-        "os_write": _summary(raw),
-        "pyserial_write": _summary(pys),
-        "link_send": _summary(snd),
+        "encode_only": _summary(burst["encode_only"]),
+        **{k: _summary(v) for k, v in t.items()},
         "link_send_internal": _summary(internal),
-        "ratio_link_send_to_os_write_median": round(statistics.median(snd) / med_raw, 2),
-        "ratio_pyserial_to_os_write_median": round(statistics.median(pys) / med_raw, 2),
+        "ratio_link_send_to_os_write_median": round(statistics.median(t["link_send"]) / med_raw,
+                                                    2),
+        "ratio_pyserial_to_os_write_median": round(
+            statistics.median(t["pyserial_write"]) / med_raw, 2),
         "link_outcomes": outcomes,
         "link_dropped": stats.dropped,
         "bytes_written": written, "bytes_read_by_other_process": got,
