@@ -1,0 +1,338 @@
+"""Deployment profiles: the one place the pipeline's parameters come from.
+
+A profile is a TOML file (``profiles/dart.toml``, ``profiles/ball.toml``) loaded into a frozen
+``Profile`` dataclass with one frozen dataclass per ``[section]``. Every key is type-checked and an
+unknown key is a ``ConfigError`` naming the key, the section and the file, so a typo never falls
+back silently to a default.
+
+Adding a section (a later stage's ``[smoother]``, say) is one dataclass and one field on
+``Profile``: the loader walks the dataclass fields, so it needs no other change.
+
+    load_profile("dart")                      # by name: <profiles dir>/dart.toml
+    load_profile("path/to/my.toml")           # by path
+    load_profile(profile_object)              # returned as is
+    load_profile("dart", {"filterbank.representation": "bins477", "filterbank.scale": [16, 16]})
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import sys
+import tomllib
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from edge_ttc.errors import ConfigError
+
+REPRESENTATIONS = ("exp", "bins477")
+CHANNEL_ORDERS = ("polarity-major",)
+MAX_LAZY_GROWTH = 60  # e^60 ≈ 1e26: event weights within one readout window stay in float32
+BLOCK = 4  # the filter state groups 4 neighbouring pixels of a row (see filterbank.kernel)
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """The sensor geometry the profile's downscale and crop were chosen for."""
+
+    width: int = 640
+    height: int = 480
+
+    def __post_init__(self) -> None:
+        if self.width <= 0 or self.height <= 0:
+            raise ConfigError(f"[sensor] width and height must be positive, got "
+                              f"{self.width}x{self.height}")
+
+
+@dataclass(frozen=True)
+class FilterbankConfig:
+    """``[filterbank]``: the exponential filterbank and its readout (a contract other tools read).
+
+    Channels are polarity-major: OFF τ_0…τ_{n-1}, then ON τ_0…τ_{n-1} (``representation="exp"``,
+    2·len(taus_us) channels), or OFF, ON counts of the last 477 µs before each readout
+    (``"bins477"``, the paper's ablation, 2 channels).
+    """
+
+    step_us: int
+    taus_us: tuple[float, ...]
+    readout_period_us: int
+    downscale: int
+    crop: tuple[int, int, int, int]
+    scale: tuple[float, ...]
+    channel_order: str = "polarity-major"
+    representation: str = "exp"
+
+    def __post_init__(self) -> None:
+        if self.step_us <= 0:
+            raise ConfigError(f"[filterbank] step_us must be positive, got {self.step_us}")
+        if self.readout_period_us <= 0 or self.readout_period_us % self.step_us:
+            raise ConfigError(
+                f"[filterbank] readout_period_us ({self.readout_period_us}) must be a positive "
+                f"multiple of step_us ({self.step_us})"
+            )
+        if not self.taus_us or not all(math.isfinite(t) and t > 0 for t in self.taus_us):
+            raise ConfigError(f"[filterbank] taus_us must be positive, got {list(self.taus_us)}")
+        if self.downscale <= 0:
+            raise ConfigError(f"[filterbank] downscale must be positive, got {self.downscale}")
+        x0, y0, w, h = self.crop
+        if x0 < 0 or y0 < 0 or w <= 0 or h <= 0:
+            raise ConfigError(f"[filterbank] crop must be [x0>=0, y0>=0, width>0, height>0], "
+                              f"got {list(self.crop)}")
+        if w % BLOCK:
+            raise ConfigError(f"[filterbank] crop width ({w}) must be a multiple of {BLOCK}: "
+                              "the filter state stores rows in groups of 4 pixels")
+        if self.channel_order not in CHANNEL_ORDERS:
+            raise ConfigError(f"[filterbank] channel_order {self.channel_order!r} is not "
+                              f"supported; use one of {list(CHANNEL_ORDERS)}")
+        if self.representation not in REPRESENTATIONS:
+            raise ConfigError(f"[filterbank] representation {self.representation!r} is not "
+                              f"one of {list(REPRESENTATIONS)}")
+        if not self.bins_us and self.readout_period_us / min(self.taus_us) > MAX_LAZY_GROWTH:
+            raise ConfigError(
+                f"[filterbank] readout_period_us ({self.readout_period_us}) is more than "
+                f"{MAX_LAZY_GROWTH}x the shortest tau ({min(self.taus_us):g}): the lazy filter "
+                "weights (e^(period/tau)) would leave float32's range"
+            )
+        if self.bins_us and self.bins_us > self.readout_period_us:
+            raise ConfigError(f"[filterbank] representation {self.representation!r} bins "
+                              f"{self.bins_us} µs, longer than readout_period_us "
+                              f"({self.readout_period_us})")
+        if len(self.scale) != self.n_channels:
+            raise ConfigError(
+                f"[filterbank] scale has {len(self.scale)} values; representation "
+                f"{self.representation!r} with {len(self.taus_us)} taus needs {self.n_channels}"
+            )
+        if not all(math.isfinite(s) and s > 0 for s in self.scale):
+            raise ConfigError(f"[filterbank] scale values must be positive, got {list(self.scale)}")
+
+    @property
+    def n_channels(self) -> int:
+        return 2 if self.representation == "bins477" else 2 * len(self.taus_us)
+
+    @property
+    def bins_us(self) -> int:
+        """Bin length of the memoryless ablation representation; 0 for the filterbank."""
+        return 477 if self.representation == "bins477" else 0
+
+    @property
+    def steps_per_readout(self) -> int:
+        return self.readout_period_us // self.step_us
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(C, H, W) of one readout."""
+        return self.n_channels, self.crop[3], self.crop[2]
+
+    def channel_names(self) -> list[str]:
+        if self.representation == "bins477":
+            return ["OFF_bin477us", "ON_bin477us"]
+        return [f"{pol}_tau{t:g}us" for pol in ("OFF", "ON") for t in self.taus_us]
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A whole deployment profile; one attribute per TOML section."""
+
+    filterbank: FilterbankConfig
+    sensor: SensorConfig = SensorConfig()
+    name: str = ""
+    description: str = ""
+    source: str | None = field(default=None, compare=False)
+
+    def __post_init__(self) -> None:
+        fb, d = self.filterbank, self.filterbank.downscale
+        x0, y0, w, h = fb.crop
+        dw, dh = self.sensor.width // d, self.sensor.height // d
+        if x0 + w > dw or y0 + h > dh:
+            raise ConfigError(
+                f"[filterbank] crop {list(fb.crop)} does not fit the {dw}x{dh} downscaled "
+                f"image of the {self.sensor.width}x{self.sensor.height} sensor (downscale {d})"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able form (tuples become lists); ``source`` is left out."""
+        out = {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+        out.pop("source")
+        return out
+
+
+# Keys of Profile that are plain values, not sections; and those no file may set.
+_TOP_LEVEL = ("name", "description")
+_INTERNAL = ("source",)
+
+
+def profile_dirs() -> list[Path]:
+    """Where profile names are looked up, in order."""
+    dirs = [Path(p) for p in os.environ.get("EDGE_TTC_PROFILES", "").split(os.pathsep) if p]
+    dirs.append(Path(__file__).resolve().parents[1] / "profiles")  # source tree / editable
+    dirs.append(Path(sys.prefix) / "share" / "edge-ttc" / "profiles")  # installed data files
+    return dirs
+
+
+def available_profiles() -> list[str]:
+    names: set[str] = set()
+    for d in profile_dirs():
+        if d.is_dir():
+            names.update(p.stem for p in d.glob("*.toml"))
+    return sorted(names)
+
+
+def load_profile(
+    profile: str | os.PathLike | Profile, overrides: Mapping[str, Any] | None = None
+) -> Profile:
+    """A profile by name ("dart"), by path to a TOML file, or an already loaded ``Profile``.
+
+    ``overrides`` maps dotted keys ("filterbank.readout_period_us") to values; they are applied
+    before validation and are checked exactly like the file's own keys.
+    """
+    if isinstance(profile, Profile):
+        if not overrides:
+            return profile
+        data, where = profile.to_dict(), f"profile {profile.name!r}"
+        source = profile.source
+    else:
+        path = _find(profile)
+        where, source = str(path), str(path)
+        data = _read_toml(path)
+        data.setdefault("name", path.stem)
+    data = _apply_overrides(data, overrides or {}, where)
+    built = _build(Profile, data, where, section=None)
+    return dataclasses.replace(built, source=source) if source else built
+
+
+def profile_from_dict(data: Mapping[str, Any], where: str = "profile") -> Profile:
+    """Rebuild a profile from ``Profile.to_dict()`` output (as stored in checkpoints), with the
+    same checks as a TOML file."""
+    return _build(Profile, dict(data), where, section=None)
+
+
+def _find(profile: str | os.PathLike) -> Path:
+    text = os.fspath(profile)
+    is_name = not text.endswith(".toml") and os.sep not in text and "/" not in text
+    if not is_name:
+        path = Path(text)
+        if not path.is_file():
+            raise ConfigError(f"profile file not found: {path}")
+        return path
+    for d in profile_dirs():
+        candidate = d / f"{text}.toml"
+        if candidate.is_file():
+            return candidate
+    raise ConfigError(f"no profile named {text!r}; available: {available_profiles()} "
+                      f"(looked in {[str(d) for d in profile_dirs()]})")
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read profile: {exc.strerror}") from None
+
+
+def _apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any], where: str) -> dict:
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    for key, value in overrides.items():
+        parts = key.split(".")
+        if len(parts) == 1 and parts[0] in _TOP_LEVEL:
+            out[parts[0]] = value
+            continue
+        if len(parts) != 2 or parts[0] not in _section_types():
+            raise ConfigError(f"{where}: unknown override key {key!r}; use SECTION.KEY with a "
+                              f"section of {sorted(_section_types())}")
+        out.setdefault(parts[0], {})[parts[1]] = value
+    return out
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``"filterbank.readout_period_us=3000"`` -> (key, 3000). Values are TOML; bare words are
+    strings, so ``representation=bins477`` needs no quotes."""
+    key, sep, raw = text.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"override {text!r} is not KEY=VALUE")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key.strip(), value
+
+
+def _section_types() -> dict[str, type]:
+    hints = typing.get_type_hints(Profile)
+    return {f.name: hints[f.name] for f in dataclasses.fields(Profile)
+            if dataclasses.is_dataclass(hints[f.name])}
+
+
+def _build(cls: type, table: Any, where: str, section: str | None):
+    label = f"[{section}]" if section else "the top level"
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"{where}: {label} must be a table, got {type(table).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key in table:
+        if key not in fields or key in _INTERNAL:
+            raise ConfigError(f"{where}: unknown key {key!r} in {label} "
+                              f"(known: {sorted(k for k in fields if k not in _INTERNAL)})")
+    kwargs = {}
+    for name, f in fields.items():
+        if name not in table:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ConfigError(f"{where}: missing key {name!r} in {label}")
+            continue
+        sub = f"{section}.{name}" if section else name
+        kwargs[name] = _convert(hints[name], table[name], where, sub)
+    try:
+        return cls(**kwargs)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def _convert(tp: Any, value: Any, where: str, key: str) -> Any:
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if dataclasses.is_dataclass(tp):
+        return _build(tp, value, where, key)
+    if origin in (types.UnionType, typing.Union):
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _convert(inner[0], value, where, key)
+    if origin is tuple:
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where}: {key} must be a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(args[0], v, where, key) for v in value)
+        if len(value) != len(args):
+            raise ConfigError(f"{where}: {key} must have {len(args)} values, got {len(value)}")
+        return tuple(_convert(a, v, where, key) for a, v in zip(args, value, strict=True))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: {key} must be true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: {key} must be an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where}: {key} must be a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: {key} must be a string, got {value!r}")
+        return value
+    raise TypeError(f"profile field {key} has an unsupported annotation {tp!r}")
+
+
+def _plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    return value
