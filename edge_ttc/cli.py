@@ -20,6 +20,7 @@ COMMANDS: dict[str, str] = {
     "info": "edge_ttc.events.cli",
     "simulate": "edge_ttc.sim.cli",
     "show": "edge_ttc.sim.show",
+    "export": "export.cli",
     "listen": "firmware_bridge.cli",
 }
 

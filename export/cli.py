@@ -1,0 +1,171 @@
+"""`edge-ttc export ckpt.pt`: checkpoint -> model.onnx (+ a dynamic-batch twin), checked."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+HELP = "export a checkpoint to ONNX with its contract, check parity against torch"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("checkpoint", help="a checkpoint written by `edge-ttc train`")
+    parser.add_argument("-o", "--out", help="model file (default: the checkpoint's name .onnx)")
+    parser.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
+    parser.add_argument("--layout", choices=("patch4", "chw"), default="patch4",
+                        help="input layout: patch4 (what the runtime's readout writes, fastest) "
+                             "or chw")
+    parser.add_argument("--check", nargs="*", metavar="RECORDINGS",
+                        help="recordings (folders or event files) whose readouts are used for "
+                             "the parity check (default: a built-in recording)")
+    parser.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads")
+    parser.add_argument("--json", action="store_true", help="also print the report as JSON")
+    q = parser.add_argument_group("int8")
+    q.add_argument("--int8", action="store_true",
+                   help="also write an int8 (QDQ) model, <name>.int8.onnx, calibrated on real "
+                        "readouts")
+    q.add_argument("--calibration", nargs="+", metavar="DATA|RECORDINGS",
+                   help="a dataset folder or recordings to calibrate on (default: --check's)")
+    q.add_argument("--max-loss-deg", type=float, default=3.0,
+                   help="refuse the int8 model if theta error grows by more (default 3 deg)")
+    q.add_argument("--max-loss-mm", type=float, default=3.0,
+                   help="refuse the int8 model if R error grows by more (default 3 mm)")
+    q.add_argument("--force", action="store_true", help="write the int8 model even so")
+
+
+def provenance(ckpt, opset: int, threads: int) -> dict:
+    import onnx
+    import onnxruntime
+    import torch
+
+    from edge_ttc import __version__
+
+    return {
+        "checkpoint_sha256": ckpt.sha256,
+        "dataset_hash": ckpt.meta.get("dataset_hash"),
+        "model_config": ckpt.config.to_dict(),
+        "exporter": {"edge_ttc": __version__, "torch": torch.__version__,
+                     "onnx": onnx.__version__, "mode": "torch.onnx legacy + integer stem"},
+        "opset": opset,
+        "ort": {"version": onnxruntime.__version__, "graph_optimization_level": "ORT_ENABLE_ALL",
+                "intra_op_num_threads": threads, "execution_mode": "ORT_SEQUENTIAL"},
+    }
+
+
+def export(args: argparse.Namespace) -> dict:
+    import onnx
+
+    from edge_ttc.profiles import profile_from_dict
+    from edge_ttc.runtime.model import ModelRunner
+    from edge_ttc.train.checkpoint import load_checkpoint
+    from export.onnx_export import build_onnx
+    from export.parity import ParityError, check_parity, parity_inputs
+
+    ckpt = load_checkpoint(args.checkpoint)
+    profile = profile_from_dict(ckpt.profile, where=args.checkpoint)
+    out = Path(args.out) if args.out else Path(args.checkpoint).with_suffix(".onnx")
+    batch_out = out.with_name(out.stem + ".batch.onnx")
+    meta = provenance(ckpt, args.opset, args.threads)
+    x = parity_inputs(profile, args.check)
+    report: dict = {"checkpoint": args.checkpoint, "profile": profile.name}
+    for path, batch in ((out, 1), (batch_out, "N")):
+        tmp = path.with_name(path.name + ".part")
+        model = build_onnx(ckpt.model, profile, args.layout, batch, args.opset, meta)
+        onnx.save(model, tmp)
+        try:
+            runner = ModelRunner(tmp, profile, threads=args.threads)
+            parity = check_parity(ckpt.model, runner, x)
+            if not parity.ok():
+                raise ParityError(f"{path}: onnxruntime disagrees with torch: {parity.to_dict()}")
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
+        report[str(path)] = {"batch": batch, "bytes": path.stat().st_size,
+                             "parity": parity.to_dict()}
+    if args.int8:
+        report["int8"] = export_int8(args, profile, out, x)
+    return report
+
+
+def _calibration_tensors(args, profile, fallback: np.ndarray) -> np.ndarray:
+    from export.parity import parity_inputs
+
+    sources = args.calibration or args.check
+    if not sources:
+        return fallback
+    first = Path(sources[0])
+    if (first / "summary.json").is_file():  # a dataset: take readouts from its training shards
+        from edge_ttc.dataset import open_dataset
+
+        data = open_dataset(first)
+        shards = data.shards("train")[:4]
+        x = np.concatenate([data.load_shard(s)["x"] for s in shards])
+        return x[np.linspace(0, len(x) - 1, min(len(x), 256)).astype(int)]
+    return parity_inputs(profile, sources, limit=256)
+
+
+def export_int8(args, profile, fp32_path: Path, x: np.ndarray) -> dict:
+    from edge_ttc.errors import EdgeTTCError
+    from edge_ttc.runtime.model import ModelRunner
+    from export.quantize import latency_ms, quantize_model
+
+    dst = fp32_path.with_name(fp32_path.stem + ".int8.onnx")
+    tmp = dst.with_name(dst.name + ".part")
+    try:
+        quantize_model(fp32_path, tmp, _calibration_tensors(args, profile, x), args.layout)
+        fp32 = ModelRunner(fp32_path, profile, threads=args.threads)
+        int8 = ModelRunner(tmp, profile, threads=args.threads)
+        result = {"path": str(dst), "latency_ms": {"fp32": latency_ms(fp32, x),
+                                                   "int8": latency_ms(int8, x)}}
+        result["latency_ratio"] = result["latency_ms"]["int8"]["p50"] / result["latency_ms"][
+            "fp32"]["p50"]
+        if args.check:
+            result["accuracy"] = _accuracy_change(fp32_path, tmp, args.check, profile)
+            grow_deg = result["accuracy"]["int8"]["theta_err_deg"] - result["accuracy"][
+                "fp32"]["theta_err_deg"]
+            grow_mm = result["accuracy"]["int8"]["r_err_mm"] - result["accuracy"]["fp32"][
+                "r_err_mm"]
+            if (grow_deg > args.max_loss_deg or grow_mm > args.max_loss_mm) and not args.force:
+                raise EdgeTTCError(
+                    f"int8 model not written: theta error grows {grow_deg:+.2f} deg, R error "
+                    f"{grow_mm:+.2f} mm (bounds {args.max_loss_deg} deg, {args.max_loss_mm} mm; "
+                    "--force writes it anyway)")
+        else:
+            result["accuracy"] = "not measured: give --check RECORDINGS"
+        os.replace(tmp, dst)
+        return result
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _accuracy_change(fp32_path: Path, int8_path: Path, recordings, profile) -> dict:
+    from edge_ttc.train.evaluate import evaluate_recordings
+
+    keys = ("ttc_median_pct", "theta_err_deg", "r_err_mm")
+    out = {}
+    for name, path in (("fp32", fp32_path), ("int8", int8_path)):
+        rep = evaluate_recordings(str(path), recordings, profile)
+        out[name] = {k: rep[k] for k in keys}
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    report = export(args)
+    for key, value in report.items():
+        if isinstance(value, dict) and "parity" in value:
+            p = value["parity"]
+            print(f"wrote {key} (batch {value['batch']}, {value['bytes'] / 1e6:.2f} MB): "
+                  f"parity on {p['n_inputs']} readouts: max|Δτ| {p['max_abs_tau']:.2e} s, "
+                  f"max|Δp| {p['max_abs_p']:.2e}, argmax agreement {p['argmax_agreement']:.0%}")
+    if "int8" in report:
+        q = report["int8"]
+        lat = q["latency_ms"]
+        print(f"wrote {q['path']}: inference p50 {lat['int8']['p50']:.3f} ms vs fp32 "
+              f"{lat['fp32']['p50']:.3f} ms (x{q['latency_ratio']:.2f}); accuracy: {q['accuracy']}")
+    if args.json:
+        print(json.dumps(report, indent=2))
+    return 0

@@ -1,0 +1,116 @@
+"""Checkpoint -> ONNX with its contract (DESIGN.md §6).
+
+The graph is built in two parts. The body (everything after the stem) is traced by
+``torch.onnx.export``. The stem is written by hand as integer ONNX nodes the tracer cannot
+produce: the uint8 patch tensor the filterbank readout writes (N, 60, 60, 4, C, 4) is reshaped to
+(N, 3600, 16·C) and multiplied by the int8 stem weights with ``MatMulInteger``; the int32 sums
+are cast, scaled per channel and biased exactly as ``IntStem.forward`` does, then laid out as
+(N, C0, 60, 60) for the body. The CHW layout is also available (for tools that feed plain
+readouts); it converts to patches inside the graph.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import warnings
+from typing import Any
+
+import numpy as np
+import onnx
+import torch
+from onnx import TensorProto, helper, numpy_helper
+
+from edge_ttc import __version__
+from edge_ttc.runtime.contract import CONTRACT_KEY, OUTPUT_NAMES, make_contract
+from edge_ttc.train.model import TTCNet
+
+DEFAULT_OPSET = 17
+
+
+class _Body(torch.nn.Module):
+    """The traced part: stem pre-activation -> (τ, p(R), p(θ))."""
+
+    def __init__(self, net: TTCNet):
+        super().__init__()
+        self.net = net
+
+    def forward(self, s: torch.Tensor):
+        tau, r, theta = self.net.body(s)
+        return tau, torch.softmax(r, dim=1), torch.softmax(theta, dim=1)
+
+
+def _trace_body(net: TTCNet, batch: int | str, opset: int) -> onnx.ModelProto:
+    c = net.config
+    side = c.input_size // 4
+    dummy = torch.zeros(1, c.stem_channels, side, side)
+    dynamic = None
+    if not isinstance(batch, int):
+        dynamic = {"s": {0: batch}, **{name: {0: batch} for name in OUTPUT_NAMES}}
+    buf = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the legacy exporter announces its deprecation
+        torch.onnx.export(_Body(net).eval(), dummy, buf, input_names=["s"],
+                          output_names=list(OUTPUT_NAMES), opset_version=opset,
+                          dynamic_axes=dynamic, dynamo=False)
+    return onnx.load_from_string(buf.getvalue())
+
+
+def _stem_nodes(net: TTCNet, layout: str) -> tuple[list, list]:
+    c = net.config
+    side = c.input_size // 4
+    q, mult, bias = net.stem.quantised()
+    # Patch rows are in (dy, c, dx) order (filterbank.quantise.chw_to_patch4): permute the
+    # [O, C, dy, dx] weight to match, giving a (16·C, C0) matrix.
+    w = q.permute(0, 2, 1, 3).reshape(c.stem_channels, -1).T.contiguous().numpy()
+    inits = [
+        numpy_helper.from_array(w, "stem_w_int8"),
+        numpy_helper.from_array(mult.numpy().astype(np.float32), "stem_mult"),
+        numpy_helper.from_array(bias.numpy().astype(np.float32), "stem_bias"),
+        numpy_helper.from_array(np.array([-1, side * side, 16 * c.in_channels], np.int64),
+                                "stem_rows"),
+        numpy_helper.from_array(np.array([-1, side, side, c.stem_channels], np.int64),
+                                "stem_grid"),
+    ]
+    nodes = []
+    src = "x"
+    if layout == "chw":  # (N, C, H, W) -> (N, H/4, W/4, 4, C, 4) inside the graph
+        inits.append(numpy_helper.from_array(
+            np.array([-1, c.in_channels, side, 4, side, 4], np.int64), "chw_split"))
+        nodes += [helper.make_node("Reshape", ["x", "chw_split"], ["x6"]),
+                  helper.make_node("Transpose", ["x6"], ["xp"], perm=[0, 2, 4, 3, 1, 5])]
+        src = "xp"
+    nodes += [
+        helper.make_node("Reshape", [src, "stem_rows"], ["stem_in"]),
+        helper.make_node("MatMulInteger", ["stem_in", "stem_w_int8"], ["stem_acc"]),
+        helper.make_node("Cast", ["stem_acc"], ["stem_accf"], to=TensorProto.FLOAT),
+        helper.make_node("Mul", ["stem_accf", "stem_mult"], ["stem_scaled"]),
+        helper.make_node("Add", ["stem_scaled", "stem_bias"], ["stem_nhwc"]),
+        helper.make_node("Reshape", ["stem_nhwc", "stem_grid"], ["stem_grid4"]),
+        helper.make_node("Transpose", ["stem_grid4"], ["s"], perm=[0, 3, 1, 2]),
+    ]
+    return nodes, inits
+
+
+def build_onnx(net: TTCNet, profile, layout: str = "patch4", batch: int | str = 1,
+               opset: int = DEFAULT_OPSET, provenance: dict[str, Any] | None = None
+               ) -> onnx.ModelProto:
+    """The whole model as ONNX, with the contract in ``metadata_props``."""
+    net = net.eval()
+    body = _trace_body(net, batch, opset)
+    nodes, inits = _stem_nodes(net, layout)
+    contract = make_contract(profile, layout, batch, **{"opset": opset, **(provenance or {})})
+    shape = contract["input"]["shape"]
+    graph = helper.make_graph(
+        nodes + list(body.graph.node),
+        "edge_ttc",
+        [helper.make_tensor_value_info("x", TensorProto.UINT8, shape)],
+        list(body.graph.output),
+        inits + list(body.graph.initializer),
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", opset)],
+                              producer_name="edge-ttc", producer_version=__version__)
+    model.ir_version = body.ir_version
+    helper.set_model_props(model, {CONTRACT_KEY: json.dumps(contract)})
+    onnx.checker.check_model(model, full_check=True)
+    return model

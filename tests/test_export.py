@@ -1,0 +1,119 @@
+"""Export: checkpoint -> ONNX parity with torch, the contract, and the runtime loader's refusals."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch", reason="torch is in the [train] extra")
+onnx = pytest.importorskip("onnx", reason="onnx is in the [train] extra")
+
+from edge_ttc.profiles import load_profile  # noqa: E402
+from edge_ttc.runtime.contract import CONTRACT_KEY, ModelContractError  # noqa: E402
+from edge_ttc.runtime.model import ModelRunner  # noqa: E402
+from edge_ttc.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
+from edge_ttc.train.model import ModelConfig, TTCNet  # noqa: E402
+
+SMALL = ModelConfig(stem_channels=8, widths=(8, 8, 16, 16, 16), head_channels=8, hidden=16)
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory):
+    d = tmp_path_factory.mktemp("export")
+    torch.manual_seed(0)
+    profile = load_profile("dart")
+    ckpt = save_checkpoint(d / "ckpt.pt", TTCNet(SMALL), profile.to_dict(),
+                           meta={"dataset_hash": "test"})
+    res = subprocess.run([sys.executable, "-m", "edge_ttc.cli", "export", str(ckpt), "--json"],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    report = json.loads(res.stdout[res.stdout.index("{"):])
+    return d, ckpt, report
+
+
+def test_export_writes_both_variants_with_parity(exported):
+    d, _, report = exported
+    for name, batch in (("ckpt.onnx", 1), ("ckpt.batch.onnx", "N")):
+        r = report[str(d / name)]
+        assert r["batch"] == batch
+        assert r["parity"]["max_abs_tau"] <= 1e-4 and r["parity"]["max_abs_p"] <= 1e-4
+        assert r["parity"]["argmax_agreement"] == 1.0 and r["parity"]["n_inputs"] > 5
+
+
+def test_contract_is_in_the_metadata(exported):
+    d, ckpt, _ = exported
+    model = onnx.load(d / "ckpt.onnx")
+    props = {p.key: p.value for p in model.metadata_props}
+    c = json.loads(props[CONTRACT_KEY])
+    assert c["profile"] == "dart" and c["filterbank"]["readout_period_us"] == 1000
+    assert c["input"] == {"name": "x", "dtype": "uint8", "layout": "patch4",
+                          "shape": [1, 60, 60, 4, 20, 4]}
+    assert c["checkpoint_sha256"] == load_checkpoint(ckpt).sha256
+    assert c["dataset_hash"] == "test" and c["opset"] == 17
+
+
+def test_runner_reads_the_session_and_runs(exported):
+    d, _, _ = exported
+    runner = ModelRunner(d / "ckpt.onnx", load_profile("dart"))
+    assert runner.input_shape == [1, 60, 60, 4, 20, 4] and runner.input_dtype is np.uint8
+    tau, p_r, p_theta = runner.run(np.zeros((1, 60, 60, 4, 20, 4), np.uint8))
+    assert tau.shape == (1,) and p_r.shape == (1, 4) and p_theta.shape == (1, 12)
+
+
+def _rewrite_contract(src, dst, edit):
+    model = onnx.load(src)
+    props = {p.key: p.value for p in model.metadata_props}
+    c = json.loads(props[CONTRACT_KEY])
+    edit(c)
+    del model.metadata_props[:]
+    onnx.helper.set_model_props(model, {CONTRACT_KEY: json.dumps(c)})
+    onnx.save(model, dst)
+
+
+@pytest.mark.parametrize("case,match", [
+    ("other_profile", "profile"),
+    ("changed_filter", "filterbank.taus_us"),
+    ("missing_key", "no 'filterbank'"),
+    ("truncated", "not a valid ONNX"),
+    ("not_onnx", "not a valid ONNX"),
+    ("no_contract", "not an edge-ttc model"),
+])
+def test_wrong_models_are_refused(exported, tmp_path, case, match):
+    d, _, _ = exported
+    bad = tmp_path / "bad.onnx"
+    src = d / "ckpt.onnx"
+    profile = load_profile("dart")
+    if case == "other_profile":
+        profile = load_profile("ball")
+        bad = src
+    elif case == "changed_filter":
+        _rewrite_contract(src, bad, lambda c: c["filterbank"]["taus_us"].__setitem__(0, 250))
+    elif case == "missing_key":
+        _rewrite_contract(src, bad, lambda c: c.pop("filterbank"))
+    elif case == "truncated":
+        bad.write_bytes(src.read_bytes()[:5000])
+    elif case == "not_onnx":
+        bad.write_text("hello, I am not a model\n")
+    elif case == "no_contract":
+        model = onnx.load(src)
+        del model.metadata_props[:]
+        onnx.save(model, bad)
+    with pytest.raises(ModelContractError, match=match) as err:
+        ModelRunner(bad, profile)
+    assert "\n" not in str(err.value)
+
+
+def test_bad_checkpoints_are_clear_errors(tmp_path):
+    (tmp_path / "x.pt").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="not a readable"):
+        load_checkpoint(tmp_path / "x.pt")
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "y.pt")
+    with pytest.raises(CheckpointError, match="not an edge-ttc checkpoint"):
+        load_checkpoint(tmp_path / "y.pt")
+    res = subprocess.run([sys.executable, "-m", "edge_ttc.cli", "export", str(tmp_path / "x.pt")],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
