@@ -29,9 +29,12 @@ def shape_from_meta(meta: dict) -> ObjectShape:
 
 
 def frame_times(meta: dict, n: int) -> np.ndarray:
-    """Times from the first object event to where rendering stopped, denser near impact."""
+    """Times from the first object event to when the object leaves the view or rendering
+    stops, denser near impact."""
     t0 = meta["t_first_event_us"]
     t1 = meta["t_near_us"]
+    if meta.get("t_in_view_us"):
+        t1 = min(t1, meta["t_in_view_us"][1])
     if t0 is None or t1 <= t0:
         t0 = meta["flight"]["t_start_us"]
         t1 = meta["impact"]["t_us"]
@@ -76,6 +79,7 @@ def draw_recording(folder: Path, out: Path, n_frames: int = 6,
             sd = render.distance_frame(geom, maps.dx, maps.dy, maps.dz, maps.px_per_rad)
             if sd.min() < 0 < sd.max():
                 ax.contour(sd, levels=[0.0], colors="lime", linewidths=0.9)
+                _zoom(ax, sd, events, cam, t, window_us)
         _impact_arrow(ax, cam, imp)
         tau_ms = (imp["t_us"] - t) / 1000.0
         ax.set_title(f"t = {t / 1000:.1f} ms  τ = {tau_ms:.1f} ms  Z = {pos[2] * 100:.1f} cm",
@@ -96,7 +100,7 @@ def draw_recording(folder: Path, out: Path, n_frames: int = 6,
     return out
 
 
-def _event_frame(ax, events, cam: Camera, t: float, window_us: float) -> None:
+def _event_frame(ax, events, cam: Camera, t: float, window_us: float, label=True) -> None:
     sel = events[(events["t"] >= t - window_us) & (events["t"] < t)]
     img = np.zeros((cam.height, cam.width))
     np.add.at(img, (sel["y"], sel["x"]), np.where(sel["p"] > 0, 1.0, -1.0))
@@ -107,8 +111,31 @@ def _event_frame(ax, events, cam: Camera, t: float, window_us: float) -> None:
     ax.set_xticks([0, cam.width // 2, cam.width - 1])
     ax.set_yticks([0, cam.height // 2, cam.height - 1])
     ax.tick_params(labelsize=7)
-    ax.text(4, 14, f"{sel.size} ev in {window_us / 1000:g} ms", fontsize=7, color="k",
-            bbox={"facecolor": "white", "alpha": 0.7, "pad": 1, "lw": 0})
+    if label:
+        ax.text(4, 14, f"{sel.size} ev in {window_us / 1000:g} ms (ON red, OFF blue)",
+                fontsize=7, color="k", va="top",
+                bbox={"facecolor": "white", "alpha": 0.7, "pad": 1, "lw": 0})
+
+
+def _zoom(ax, sd, events, cam: Camera, t: float, window_us: float) -> None:
+    """An enlarged inset around a small object, so its events and outline can be read."""
+    ys, xs = np.nonzero(sd < 0)
+    size = max(xs.max() - xs.min(), ys.max() - ys.min()) + 1
+    if size > 60:
+        return
+    half = max(12, int(size * 0.9))
+    cx, cy = int(np.median(xs)), int(np.median(ys))
+    x0, x1 = max(cx - half, 0), min(cx + half, cam.width)
+    y0, y1 = max(cy - half, 0), min(cy + half, cam.height)
+    inset = ax.inset_axes([0.62, 0.52, 0.37, 0.46])
+    _event_frame(inset, events, cam, t, window_us, label=False)
+    inset.contour(sd, levels=[0.0], colors="lime", linewidths=0.9)
+    inset.set_xlim(x0 - 0.5, x1 - 0.5)
+    inset.set_ylim(y1 - 0.5, y0 - 0.5)
+    inset.set_xticks([])
+    inset.set_yticks([])
+    inset.set_title(f"zoom ×{min(cam.width, cam.height) / (2 * half):.0f}", fontsize=7, pad=1)
+    ax.indicate_inset_zoom(inset, edgecolor="0.3")
 
 
 def _impact_arrow(ax, cam: Camera, imp: dict) -> None:

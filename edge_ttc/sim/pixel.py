@@ -79,18 +79,18 @@ def run_pixels(t_steps, geom, boxes, moving, motion, dxm, dym, dzm, scale, bg, i
                     continue
                 refl = bg[y, x]
                 if bx0 <= x < bx1 and by0 <= y < by1:
-                    d, is_tip = capsule_hit(dxm[y, x], dym[y, x], dzm[y, x], g)
+                    d, is_tip, d_tip = capsule_hit(dxm[y, x], dym[y, x], dzm[y, x], g)
                     d_px = d * scale[y, x]
                     c = min(max(0.5 - d_px, 0.0), 1.0)
                     if c > 0.0:
                         refl = (1.0 - c) * refl + c * (tip if is_tip else body)
-                    # Far from the silhouette (and not inside a two-colour object, whose
-                    # tip edge is not tracked) nothing changes until the object has moved
-                    # that far; 0.8 and 1.5 px cover the approximations of the motion bound.
-                    if d_px > 1.5 or (d_px < -1.5 and not has_tip):
-                        dnext[y, x] = dk + 0.8 * (abs(d_px) - 1.5)
-                    else:
-                        dnext[y, x] = dk
+                    # Nothing changes at a pixel before the object has moved as far as the
+                    # nearest outline (the silhouette, or inside it the tip's edge); 0.8 and
+                    # 1.5 px cover the approximations of the motion bound and the AA ramp.
+                    gap = abs(d_px)
+                    if d_px < 0.0 and has_tip:
+                        gap = min(gap, abs(d_tip * scale[y, x]))
+                    dnext[y, x] = dk + 0.8 * (gap - 1.5) if gap > 1.5 else dk
                 else:
                     dnext[y, x] = dk
                 intensity = refl * illum[y, x]

@@ -82,7 +82,12 @@ def substep_times(scene: Scene, cam: Camera, cfg: SimConfig, t_near: float) -> n
     tr = scene.trajectory
     t_end = scene.t_end_us
     t_a = max(tr.t_appear_us, 0.0)
-    steps = [np.arange(0.0, t_end, dvs.max_substep_us), np.array([t_a, t_near, t_end])]
+    q = max(dvs.min_substep_us, 1e-3)
+    # An appearing object is a jump: give it a sub-step of its own so its events are not
+    # spread back over a long step.
+    fixed = np.array([0.0, max(t_a - q, 0.0), t_a, t_near, t_end])
+    # spaced a little under the maximum: thinning may drop a point that falls within q of another
+    free = [np.arange(0.0, t_end, max(dvs.max_substep_us - q, q))]
     if t_near > t_a:
         grid = np.arange(t_a, t_near + GRID_US, GRID_US)
         grid[-1] = min(grid[-1], t_near)
@@ -93,16 +98,34 @@ def substep_times(scene: Scene, cam: Camera, cfg: SimConfig, t_near: float) -> n
         motion[~(seen[:-1] | seen[1:])] = 0.0
         dist = np.concatenate([[0.0], np.cumsum(motion)])
         targets = np.arange(dvs.max_px_per_step, dist[-1], dvs.max_px_per_step)
-        steps.append(np.interp(targets, dist, grid))
-    t = np.concatenate(steps)
-    q = dvs.min_substep_us
-    if q > 0:
-        t = np.round(t / q) * q
-    return np.unique(np.clip(t, 0.0, t_end))
+        free.append(np.interp(targets, dist, grid))
+    return _thin(np.unique(np.clip(fixed, 0.0, t_end)),
+                 np.unique(np.clip(np.concatenate(free), 0.0, t_end)), q)
+
+
+def _thin(fixed: np.ndarray, free: np.ndarray, q: float) -> np.ndarray:
+    """Merge sorted step times keeping all ``fixed`` ones and no two closer than ``q``."""
+    t = np.concatenate([fixed, free])
+    is_fixed = np.concatenate([np.ones(fixed.size, bool), np.zeros(free.size, bool)])
+    order = np.argsort(t, kind="stable")
+    t, is_fixed = t[order], is_fixed[order]
+    out: list[float] = []
+    out_fixed: list[bool] = []
+    for ti, fi in zip(t.tolist(), is_fixed.tolist(), strict=True):
+        if out and ti - out[-1] < q:
+            if fi and not out_fixed[-1]:
+                out[-1], out_fixed[-1] = ti, True
+            elif fi and ti > out[-1]:
+                out.append(ti)
+                out_fixed.append(True)
+            continue
+        out.append(ti)
+        out_fixed.append(fi)
+    return np.array(out)
 
 
 def pixel_boxes_nonempty(cam: Camera, geom: np.ndarray) -> np.ndarray:
-    box = render.pixel_boxes(cam, geom, margin=1.0)
+    box = render.pixel_boxes(cam, geom)
     return box[:, 2] > box[:, 0]
 
 
@@ -170,8 +193,10 @@ def simulate(cfg: SimConfig, set_seed: int, index: int, skip: bool = True) -> Si
     events = events[np.argsort(events["t"], kind="stable")]
 
     t_traj, p_traj = scene.trajectory.samples(sc.trajectory_rate_hz)
+    in_view = (boxes[:, 2] > boxes[:, 0]) & (t_steps <= t_near)
+    visible = [float(t_steps[in_view][0]), float(t_steps[in_view][-1])] if in_view.any() else None
     meta = _metadata(cfg, scene, cam, seed, set_seed, index, sensor_seed, hot.size, ba_rate,
-                     t_near, obj, noise.size, t_steps.size)
+                     t_near, visible, obj, noise.size, t_steps.size)
     return SimResult(events, scene, meta, t_traj, p_traj)
 
 
@@ -185,7 +210,7 @@ def _finite(values):
 
 
 def _metadata(cfg, scene: Scene, cam, seed, set_seed, index, sensor_seed, n_hot, ba_rate,
-              t_near, obj_events, n_noise, n_steps) -> dict:
+              t_near, visible, obj_events, n_noise, n_steps) -> dict:
     tr = scene.trajectory
     p0, v0 = tr.state(tr.t_start_us)
     smin, smax = tr.speed_range()
@@ -214,6 +239,7 @@ def _metadata(cfg, scene: Scene, cam, seed, set_seed, index, sensor_seed, n_hot,
         "t_first_event_us": int(obj_events["t"].min()) if obj_events.size else None,
         "t_appear_us": tr.t_appear_us,
         "t_near_us": t_near,
+        "t_in_view_us": visible,
         "duration_us": scene.t_end_us,
         "lighting": {"lux": scene.lux, "background_mean_reflectance": scene.background_mean},
         "dvs": dvs,

@@ -24,7 +24,14 @@ GEOM_WIDTH = 9
 
 @nb.njit(cache=True, inline="always")
 def capsule_hit(dx, dy, dz, g):
-    """(signed distance in radians, does it see the tip?) of a unit ray vs capsule g."""
+    """A unit ray against capsule row g: (signed distance to the silhouette, signed distance to
+    the tip's outline, both in radians (< 0 inside); does the ray see the tip?).
+
+    The dart's tip is the front part of the capsule, from the front sphere's centre to the
+    fraction g[7] of the axis: a ray passing within the radius of that part sees the tip (the
+    dart flies front first, so the tip is nearer than the body behind it). For a ball (g[7] < 0)
+    there is one colour and the tip distance is infinite.
+    """
     ax, ay, az = g[0], g[1], g[2]
     wx, wy, wz = g[3] - ax, g[4] - ay, g[5] - az
     rho = g[6]
@@ -33,18 +40,20 @@ def capsule_hit(dx, dy, dz, g):
     w_d = wx * dx + wy * dy + wz * dz
     wpx, wpy, wpz = wx - w_d * dx, wy - w_d * dy, wz - w_d * dz
     ww = wpx * wpx + wpy * wpy + wpz * wpz
-    s = 0.0
+    s_free = 0.0
     if ww > 1e-18:
-        s = -(apx * wpx + apy * wpy + apz * wpz) / ww
-        s = min(max(s, 0.0), 1.0)
+        s_free = -(apx * wpx + apy * wpy + apz * wpz) / ww
+    s = min(max(s_free, 0.0), 1.0)
     qx, qy, qz = apx + s * wpx, apy + s * wpy, apz + s * wpz
     dist = math.sqrt(qx * qx + qy * qy + qz * qz)
     depth = max(a_d + s * w_d, 1e-9)
-    front = math.sqrt(apx * apx + apy * apy + apz * apz)
-    # The front sphere is nearest the camera: a ray through it sees the tip, wherever the
-    # closest approach to the axis lies.
-    tip = front <= rho or s <= g[7]
-    return (dist - rho) / depth, tip
+    d_sil = (dist - rho) / depth
+    if g[7] < 0.0:
+        return d_sil, True, np.inf
+    st = min(max(s_free, 0.0), g[7])
+    qx, qy, qz = apx + st * wpx, apy + st * wpy, apz + st * wpz
+    d_tip = (math.sqrt(qx * qx + qy * qy + qz * qz) - rho) / max(a_d + st * w_d, 1e-9)
+    return d_sil, d_tip <= 0.0, d_tip
 
 
 @nb.njit(cache=True)
@@ -53,7 +62,7 @@ def silhouette_distance_px(xs, ys, geoms, dxm, dym, dzm, scale):
     out = np.empty(xs.shape[0])
     for i in range(xs.shape[0]):
         x, y = xs[i], ys[i]
-        d, _ = capsule_hit(dxm[y, x], dym[y, x], dzm[y, x], geoms[i])
+        d, _, _ = capsule_hit(dxm[y, x], dym[y, x], dzm[y, x], geoms[i])
         out[i] = d * scale[y, x]
     return out
 
@@ -65,7 +74,7 @@ def render_frame(geom, dxm, dym, dzm, scale, bg, body, tip):
     out = bg.copy()
     for y in range(h):
         for x in range(w):
-            d, is_tip = capsule_hit(dxm[y, x], dym[y, x], dzm[y, x], geom)
+            d, is_tip, _ = capsule_hit(dxm[y, x], dym[y, x], dzm[y, x], geom)
             c = min(max(0.5 - d * scale[y, x], 0.0), 1.0)
             if c > 0.0:
                 out[y, x] = (1.0 - c) * bg[y, x] + c * (tip if is_tip else body)
@@ -170,11 +179,6 @@ def illumination(cam: Camera, lux: float, lux_ref: float, vignetting: float) -> 
     return (lux / lux_ref) * (1.0 - vignetting * r2)
 
 
-def default_rays(cam: Camera):
-    m = ray_maps(cam)
-    return m.dx, m.dy, m.dz, m.px_per_rad
-
-
 @nb.njit(cache=True)
 def distance_frame(geom, dxm, dym, dzm, scale):
     """Signed distance (px) of every pixel to the silhouette of capsule ``geom``."""
@@ -182,34 +186,24 @@ def distance_frame(geom, dxm, dym, dzm, scale):
     out = np.empty((h, w))
     for y in range(h):
         for x in range(w):
-            d, _ = capsule_hit(dxm[y, x], dym[y, x], dzm[y, x], geom)
+            d, _, _ = capsule_hit(dxm[y, x], dym[y, x], dzm[y, x], geom)
             out[y, x] = d * scale[y, x]
     return out
 
 
 @nb.njit(cache=True)
-def outline_distance_px(xs, ys, geoms, dxm, dym, dzm, scale, search=4):
+def outline_distance_px(xs, ys, geoms, dxm, dym, dzm, scale):
     """Distance (px) from pixels to the nearest outline of the object's image at its own time.
 
     The outline is the silhouette edge and, for the dart, the edge between tip and body colour
-    (a real edge the sensor sees); the latter is found by searching ``search`` pixels around.
+    inside it (a real edge the sensor sees).
     """
-    h, w = dxm.shape
     out = np.empty(xs.shape[0])
     for i in range(xs.shape[0]):
         x, y = xs[i], ys[i]
-        g = geoms[i]
-        d, tip = capsule_hit(dxm[y, x], dym[y, x], dzm[y, x], g)
-        best = abs(d * scale[y, x])
-        if d < 0.0 and g[7] >= 0.0:
-            for oy in range(-search, search + 1):
-                for ox in range(-search, search + 1):
-                    r = math.sqrt(ox * ox + oy * oy)
-                    yy, xx = y + oy, x + ox
-                    if r >= best or yy < 0 or yy >= h or xx < 0 or xx >= w:
-                        continue
-                    d2, tip2 = capsule_hit(dxm[yy, xx], dym[yy, xx], dzm[yy, xx], g)
-                    if d2 < 0.0 and tip2 != tip:
-                        best = max(r - 0.5, 0.0)
-        out[i] = best
+        d, _, d_tip = capsule_hit(dxm[y, x], dym[y, x], dzm[y, x], geoms[i])
+        best = abs(d)
+        if d < 0.0:
+            best = min(best, abs(d_tip))
+        out[i] = best * scale[y, x]
     return out

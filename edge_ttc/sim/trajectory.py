@@ -25,6 +25,7 @@ from edge_ttc.errors import ConfigError
 from edge_ttc.sim.config import BallConfig, DartConfig, SceneConfig
 
 MAX_TRIES = 2000
+POST_IMPACT_US = 1000.0
 
 
 @nb.njit(cache=True)
@@ -98,8 +99,10 @@ class Trajectory:
             + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
         vel = ((6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0
                + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * m1) / hs
+        # Before the grid the object is held where the grid starts (the ball at rest at its
+        # release, the dart not yet out): keep that first velocity, so a dart keeps its heading.
         held = (t < self.t_us[0])[..., None]
-        vel = np.where(held, 0.0, vel)
+        vel = np.where(held, self.vel[0], vel)
         return pos, vel
 
     def speed_range(self) -> tuple[float, float]:
@@ -159,17 +162,21 @@ def _backward(p_imp, v_imp, z_start, dt_us, t_max_s, k, g):
 
 
 def _assemble(pos_b, vel_b, t_start_us, dt_us, k, g, pre_b=None) -> Trajectory:
-    """Grid in forward time from backward arrays; two steps past impact for the crossing."""
+    """Grid in forward time from backward arrays, continued 1 ms through the camera plane so
+    that samples on both sides of the crossing exist at any sample rate >= 1 kHz."""
     m = pos_b.shape[0] - 1
     if pre_b is not None:
         pos_b = np.concatenate([pos_b, pre_b[0][1:]])
         vel_b = np.concatenate([vel_b, pre_b[1][1:]])
-    fwd_p, fwd_v = rk4(pos_b[0], vel_b[0], dt_us * 1e-6, 2, k, g)
+    fwd_p, fwd_v = rk4(pos_b[0], vel_b[0], dt_us * 1e-6, math.ceil(POST_IMPACT_US / dt_us), k, g)
     pos = np.concatenate([pos_b[::-1], fwd_p[1:]])
     vel = np.concatenate([vel_b[::-1], fwd_v[1:]])
-    t_impact = t_start_us + m * dt_us
-    n_before = pos_b.shape[0] - 1
-    t = t_impact + (np.arange(pos.shape[0]) - n_before) * dt_us
+    i_impact = pos_b.shape[0] - 1
+    i_start = i_impact - m
+    t = t_start_us + (np.arange(pos.shape[0]) - i_start) * dt_us
+    # Start and impact are grid points exactly, so state() returns them without rounding.
+    t_impact = float(t[i_impact])
+    t_start_us = float(t[i_start])
     return Trajectory(t, pos, vel, t_start_us, t_impact, 0.0)
 
 
