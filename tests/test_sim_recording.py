@@ -156,3 +156,12 @@ def test_show_draws_a_png(tmp_path, folder):
 def test_show_refuses_a_folder_that_is_not_a_recording(tmp_path, capsys):
     assert main(["show", str(tmp_path), "--out", str(tmp_path / "f.png")]) == 2
     assert "not a recording folder" in capsys.readouterr().err
+
+
+def test_set_help_lists_every_key_with_its_default(tmp_path, capsys):
+    assert main(["simulate", "--object", "dart", "--count", "1", "--seed", "1",
+                 "--out", str(tmp_path), "--set", "help"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [ln.split("=")[0] for ln in lines] == known_keys()
+    assert "dvs.threshold_on=0.25" in lines and "object=dart" in lines
+    assert not any(tmp_path.iterdir())  # nothing simulated

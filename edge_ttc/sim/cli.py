@@ -23,7 +23,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="KEY=VALUE",
                         help="override a simulator knob, e.g. dvs.threshold_on=0.3 "
-                             "(repeatable; `--set help=1` lists the keys)")
+                             "(repeatable; `--set help` lists every key with its default; "
+                             "the meaning of each is in edge_ttc/sim/config.py)")
 
 
 def _progress(start: float):
@@ -49,8 +50,12 @@ def run(args) -> int:
     from edge_ttc.sim.config import SimConfig, apply_overrides, known_keys, with_noise
     from edge_ttc.sim.recording import simulate_set
 
-    if any(o.strip().startswith("help") for o in args.overrides):
-        print("\n".join(known_keys()))
+    if any(o.strip() in ("help", "help=1") for o in args.overrides):
+        # every knob with the value this --object and --noise would use
+        cfg = with_noise(SimConfig(object=args.object), args.noise).to_dict()
+        for key in known_keys():
+            head, _, name = key.rpartition(".")
+            print(f"{key}={cfg[head][name] if head else cfg[name]}")
         return 0
     if args.count < 1:
         raise ConfigError(f"--count must be >= 1, got {args.count}")

@@ -12,6 +12,7 @@ a white (reflectance 1) surface at the reference illumination ``dvs.lux_ref``.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import typing
 from dataclasses import dataclass, field
@@ -267,7 +268,11 @@ def apply_overrides(cfg: SimConfig, items: typing.Iterable[str]) -> SimConfig:
         if not sep:
             raise ConfigError(f"--set expects KEY=VALUE, got {item!r}")
         if key not in valid:
-            raise ConfigError(f"unknown simulator key {key!r}; known keys: {', '.join(valid)}")
+            near = difflib.get_close_matches(key, valid, n=3, cutoff=0.6)
+            hint = f" (did you mean {', '.join(near)}?)" if near else ""
+            raise ConfigError(f"unknown simulator key {key!r}{hint}; sections: "
+                              f"{', '.join(sorted({k.split('.')[0] for k in valid}))}; "
+                              "`edge-ttc simulate ... --set help` lists every key")
         head, _, name = key.rpartition(".")
         owner = getattr(cfg, head) if head else cfg
         kind = typing.get_type_hints(type(owner))[name]

@@ -1,9 +1,27 @@
 """One simulated recording end to end, the recording folder format, and sets of recordings.
 
-A recording folder holds ``events.raw`` (EVT 3.0, the project's writer), ``trajectory.csv``
-(``t_us,x_m,y_m,z_m`` of the object centre at ``scene.trajectory_rate_hz``) and
-``recording.json`` (geometry, intrinsics, object, impact, pixel model, seeds, full config).
-A set is a folder of recording folders plus ``index.json``.
+A recording folder holds:
+
+- ``events.raw``: EVT 3.0 (the project's writer), sensor time from 0 µs, sorted by t;
+- ``trajectory.csv``: ``t_us,x_m,y_m,z_m`` of the object centre in the camera frame at
+  ``scene.trajectory_rate_hz`` (10 kHz), from the object's appearance to the first sample past
+  the impact (so the Z = 0 crossing can be interpolated from the file alone);
+- ``recording.json``:
+  ``object`` {kind, diameter_m, length_m, tip_length_m, reference_point, reflectances},
+  ``camera`` {width, height, fx, fy, cx, cy, distortion {model, k1, k2}, axes},
+  ``impact`` {t_us (float, sub-µs), x_m, y_m, r_m, theta_deg, r_bin, theta_bin,
+  velocity_mps, speed_mps}, ``flight`` {t_start_us, duration_s, start_m, start_velocity_mps,
+  speed_min_mps, speed_max_mps, gravity_axis}, ``t_first_event_us`` (first object event),
+  ``t_appear_us``, ``t_near_us`` (object rendering stops: its front within scene.z_near_m),
+  ``t_in_view_us`` [first, last] (silhouette overlaps the image) or null, ``duration_us``,
+  ``lighting`` {lux, background_mean_reflectance}, ``dvs`` (every pixel-model knob, plus
+  sensor_seed_used, n_hot_pixels, ba_rate_hz_effective), ``events`` {file, format, count,
+  object_events, noise_events, substeps}, ``trajectory`` {file, rate_hz, columns, point},
+  ``bins`` {r_edges_m (null = infinity), theta_edges_deg}, ``seed``, ``set_seed``, ``index``,
+  ``simulator_version``, and ``config`` (the whole SimConfig: ``config.from_dict`` rebuilds
+  it, and ``simulate(config, set_seed, index)`` the recording).
+
+A set is a folder of recording folders (``<kind>_<index:05d>``) plus ``index.json``.
 """
 
 from __future__ import annotations
@@ -146,15 +164,19 @@ def _step_geometry(scene: Scene, cam: Camera, t_steps: np.ndarray, t_near: float
     return geom, boxes, moving, motion
 
 
-def simulate(cfg: SimConfig, set_seed: int, index: int, skip: bool = True) -> SimResult:
+def simulate(cfg: SimConfig, set_seed: int, index: int, skip: bool = True,
+             scene: Scene | None = None) -> SimResult:
     """Simulate recording ``index`` of the set seeded ``set_seed`` (pure: nothing written).
 
     ``skip=False`` visits every pixel of each sub-step's region (a check on the optimisation;
-    the events are the same).
+    the events are the same). ``scene``: film this scene instead of the sampled one (e.g. a
+    moved copy from ``scene.transformed``) with the recording's own background, pixel state,
+    noise and sensor: the streams are independent, so only the object changes.
     """
     seed = recording_seed(set_seed, index)
     rng = streams(seed)
-    scene = sample_scene(cfg, rng["scene"])
+    if scene is None:
+        scene = sample_scene(cfg, rng["scene"])
     cam = Camera.from_config(cfg.camera)
     dvs = cfg.dvs
     sc = cfg.scene
