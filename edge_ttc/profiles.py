@@ -135,11 +135,150 @@ class FilterbankConfig:
 
 
 @dataclass(frozen=True)
+class ModelSection:
+    """``[model]``: the network ``edge-ttc run`` loads (read by ``edge_ttc.runtime``).
+
+    ``file`` is a path relative to the folder of the profile file itself (so a profile and its
+    bundled model travel together: ``profiles/models/dart.onnx`` in the source tree, the same
+    layout under ``share/edge-ttc/profiles`` when installed), then to each profile folder.
+    """
+
+    file: str = ""
+    threads: int = 1  # onnxruntime intra-op threads: 1 leaves the other core to the filterbank
+
+    def __post_init__(self) -> None:
+        if self.threads < 1:
+            raise ConfigError(f"[model] threads must be >= 1, got {self.threads}")
+
+
+@dataclass(frozen=True)
+class SmootherConfig:
+    """``[smoother]``: the Bayesian smoother of p(R) and p(θ) (``edge_ttc.runtime.smoother``)."""
+
+    forgetting: float = 0.05  # ε: weight of the uniform distribution mixed into each prior
+    likelihood_power: float = 1.0  # β: tempering of each network output
+    floor: float = 1e-4  # likelihood floor, per bin
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.forgetting <= 1.0:
+            raise ConfigError(f"smoother forgetting must be in [0, 1], got {self.forgetting}")
+        if not self.likelihood_power > 0.0:
+            raise ConfigError(f"smoother likelihood_power must be > 0, got {self.likelihood_power}")
+        if not 0.0 <= self.floor < 1.0:
+            raise ConfigError(f"smoother floor must be in [0, 1), got {self.floor}")
+
+
+@dataclass(frozen=True)
+class AlertConfig:
+    """``[alerts]``: when a readout becomes an ALERT frame (``edge_ttc.runtime.policy``).
+
+    An alert episode starts when the object is present, τ <= ``tau_on_s`` and both smoothed
+    confidences reach ``min_confidence``; it lasts until τ > ``tau_off_s``, a confidence drops
+    below ``min_confidence - confidence_hysteresis``, or the object is lost (one last ALERT
+    with OBJECT_LOST). Within an episode ALERTs go out at most ``max_rate_hz``.
+    The object is present when a readout window holds at least ``min_events`` in-crop events,
+    and ``noise_sigmas`` Poisson deviations, above the background level (a slow running
+    estimate with time constant ``background_tau_s``); ``lost_after`` windows without it reset
+    the smoother.
+    """
+
+    tau_on_s: float = 0.05
+    tau_off_s: float = 0.06
+    tau_imminent_s: float = 0.015  # IMMINENT flag below this τ
+    min_confidence: float = 0.3
+    confidence_hysteresis: float = 0.05
+    max_rate_hz: float = 1000.0
+    min_events: int = 100
+    noise_sigmas: float = 5.0
+    background_tau_s: float = 0.5
+    lost_after: int = 3
+    degraded_hold: int = 100  # readouts the DEGRADED flag stays set after a shed or late step
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.tau_on_s <= self.tau_off_s:
+            raise ConfigError(f"[alerts] need 0 < tau_on_s <= tau_off_s, got {self.tau_on_s}, "
+                              f"{self.tau_off_s}")
+        if self.tau_imminent_s < 0:
+            raise ConfigError(f"[alerts] tau_imminent_s must be >= 0, got {self.tau_imminent_s}")
+        if not 0.0 <= self.min_confidence <= 1.0 or not 0.0 <= self.confidence_hysteresis <= 1.0:
+            raise ConfigError("[alerts] min_confidence and confidence_hysteresis must be in [0, 1]")
+        if not self.max_rate_hz > 0:
+            raise ConfigError(f"[alerts] max_rate_hz must be > 0, got {self.max_rate_hz}")
+        if self.min_events < 0 or self.noise_sigmas < 0 or not self.background_tau_s > 0:
+            raise ConfigError("[alerts] min_events, noise_sigmas must be >= 0 and "
+                              "background_tau_s > 0")
+        if self.lost_after < 1 or self.degraded_hold < 0:
+            raise ConfigError("[alerts] lost_after must be >= 1 and degraded_hold >= 0")
+
+
+@dataclass(frozen=True)
+class SerialConfig:
+    """``[serial]``: the alert line (``firmware_bridge.link.LinkConfig`` plus the STATUS rate).
+
+    ``port = ""`` sends nowhere (``edge-ttc run`` then prints the alerts); ``--serial`` sets it.
+    """
+
+    port: str = ""
+    baud: int = 921600
+    status_hz: float = 10.0  # STATUS heartbeats per second; 0 = none
+    hello_interval_s: float = 1.0  # periodic HELLO for late receivers; 0 = only on connect
+    queue_frames: int = 64
+    reconnect_min_s: float = 0.05
+    reconnect_max_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.baud <= 0 or self.queue_frames < 1:
+            raise ConfigError("[serial] baud must be > 0 and queue_frames >= 1")
+        if self.status_hz < 0 or self.hello_interval_s < 0:
+            raise ConfigError("[serial] status_hz and hello_interval_s must be >= 0")
+        if not 0 < self.reconnect_min_s <= self.reconnect_max_s:
+            raise ConfigError("[serial] need 0 < reconnect_min_s <= reconnect_max_s")
+
+
+@dataclass(frozen=True)
+class LatencyConfig:
+    """``[latency]``: the per-step budget and how the real-time loop uses the machine.
+
+    ``budget_us`` is the deadline from "the step's events are complete" to "its frame is
+    written". ``workers = 2`` runs ingest + readout on one thread and inference + smoother +
+    serial on another (numba and onnxruntime release the GIL); ``1`` does everything in one.
+    ``early_readout_us`` > 0 reads the filterbank out that long before each boundary and, at
+    the boundary, requantises only the blocks that later events touched (same bytes, less on
+    the critical path). ``affinity`` optionally pins the two threads to these CPUs.
+    """
+
+    budget_us: int = 1000
+    workers: int = 2
+    early_readout_us: int = 400
+    ingest_slice_us: int = 200  # paced replay: how often the ingest thread takes new events
+    affinity: tuple[int, ...] = ()
+    timing_slots: int = 1 << 18  # steps whose stage timings are kept (a ring)
+
+    def __post_init__(self) -> None:
+        if self.budget_us <= 0:
+            raise ConfigError(f"[latency] budget_us must be > 0, got {self.budget_us}")
+        if self.workers not in (1, 2):
+            raise ConfigError(f"[latency] workers must be 1 or 2, got {self.workers}")
+        if self.early_readout_us < 0 or self.ingest_slice_us <= 0:
+            raise ConfigError("[latency] early_readout_us must be >= 0, ingest_slice_us > 0")
+        if len(self.affinity) not in (0, 1, 2) or any(c < 0 for c in self.affinity):
+            raise ConfigError(f"[latency] affinity must list 0, 1 or 2 CPU numbers, got "
+                              f"{list(self.affinity)}")
+        if self.timing_slots < 1024:
+            raise ConfigError(f"[latency] timing_slots must be >= 1024, got {self.timing_slots}")
+
+
+@dataclass(frozen=True)
 class Profile:
     """A whole deployment profile; one attribute per TOML section."""
 
     filterbank: FilterbankConfig
     sensor: SensorConfig = SensorConfig()
+    model: ModelSection = ModelSection()
+    smoother: SmootherConfig = SmootherConfig()
+    alerts: AlertConfig = AlertConfig()
+    serial: SerialConfig = SerialConfig()
+    latency: LatencyConfig = LatencyConfig()
     name: str = ""
     description: str = ""
     source: str | None = field(default=None, compare=False)

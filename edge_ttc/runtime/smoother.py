@@ -16,27 +16,13 @@ One numba kernel does the update for the streaming class (runtime) and the offli
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numba as nb
 import numpy as np
 
-from edge_ttc.errors import ConfigError
+# The settings are a profile section ([smoother]); defined with the other sections.
+from edge_ttc.profiles import SmootherConfig
 
-
-@dataclass(frozen=True)
-class SmootherConfig:
-    forgetting: float = 0.05  # ε: weight of the uniform distribution mixed into each prior
-    likelihood_power: float = 1.0  # β: tempering of each network output
-    floor: float = 1e-4  # likelihood floor, per bin
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.forgetting <= 1.0:
-            raise ConfigError(f"smoother forgetting must be in [0, 1], got {self.forgetting}")
-        if not self.likelihood_power > 0.0:
-            raise ConfigError(f"smoother likelihood_power must be > 0, got {self.likelihood_power}")
-        if not 0.0 <= self.floor < 1.0:
-            raise ConfigError(f"smoother floor must be in [0, 1), got {self.floor}")
+__all__ = ["BayesSmoother", "SmootherConfig", "bayes_update", "smooth_sequence"]
 
 
 @nb.njit(cache=True, nogil=True)
