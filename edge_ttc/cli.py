@@ -20,8 +20,10 @@ COMMANDS: dict[str, str] = {
     "info": "edge_ttc.events.cli",
     "simulate": "edge_ttc.sim.cli",
     "show": "edge_ttc.sim.show",
+    "filterbank": "edge_ttc.filterbank.cli",
     "export": "export.cli",
     "listen": "firmware_bridge.cli",
+    "bench": "edge_ttc.bench",
 }
 
 

@@ -47,6 +47,13 @@ def render(
     one; fresh memory costs the kernel's page zeroing), shaped (>= N, …) uint8; the result is
     ``out[:N]``. ``events`` is not modified.
     """
+    t_us, x, _ = render_counted(events, profile, start_us=start_us, end_us=end_us,
+                                layout=layout, out=out)
+    return t_us, x
+
+
+def render_counted(events, profile, *, start_us=None, end_us=None, layout="chw", out=None):
+    """``render`` plus the FilterBank's counters (events, outside, late, readouts)."""
     profile = load_profile(profile)
     fbank = FilterBank(profile, layout=layout)
     times = readout_times(events, profile)
@@ -58,7 +65,7 @@ def render(
     t_out = times[keep]
     x_out = _output(out, t_out.size, fbank.shape)
     if t_out.size == 0:
-        return t_out, x_out
+        return t_out, x_out, fbank.counters
     slot = {int(t): n for n, t in enumerate(t_out)}
 
     def target(t_us: int):
@@ -66,11 +73,11 @@ def render(
         return (None, None) if n is None else (x_out[n], None)
 
     last = int(t_out[-1])
-    fbank._drive(_until(events, last), target)
+    fbank._drive(events if end_us is None else _until(events, last), target)
     if fbank.started and fbank.next_boundary_us <= last:
         while fbank.next_boundary_us <= last:
             fbank._readout(target)
-    return t_out, x_out
+    return t_out, x_out, fbank.counters
 
 
 def _output(out: np.ndarray | None, n: int, shape: tuple[int, ...]) -> np.ndarray:

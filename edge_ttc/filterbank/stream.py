@@ -62,6 +62,8 @@ class FilterBank:
         self._S = np.zeros(h * w * c, np.float32)
         self._cur = np.zeros(K.CURSOR_LEN, np.int64)
         self._buf = np.zeros(self.shape, np.uint8)
+        self._buf_views = self._views(self._buf)
+        self._step_us = fb.step_us
         self._values = np.zeros((c, h, w) if keep_values else (0, 0, 0), np.float32)
         self._queue: list[tuple[int, np.ndarray]] = []
         self.readout_ns = np.zeros(TIMING_SLOTS, np.int64)
@@ -161,13 +163,11 @@ class FilterBank:
     def _readout(self, target: Target) -> None:
         """One readout; ``target(t_us)`` says where it goes: (buffer, callback), or (None, None)
         to pass the boundary without materialising it (the state stays exactly the same)."""
-        dest, done = target(self.next_boundary_us)
-        chw32, patch8 = _EMPTY3, _EMPTY4
-        if dest is not None:
-            if self.layout == "chw":
-                chw32 = dest.view(np.uint32)
-            else:
-                patch8 = dest.reshape(*self.shape[:3], -1)
+        dest, done = target(int(self._cur[K.R_STEP] + 1) * self._step_us)
+        if dest is self._buf:
+            chw32, patch8 = self._buf_views
+        else:
+            chw32, patch8 = self._views(dest)
         t0 = time.perf_counter_ns()
         t_us = K.readout(self._S, self._ref, self._la, self._s4, self._cfg, self._cur, chw32,
                          patch8, self._values, dest is not None)
@@ -176,6 +176,15 @@ class FilterBank:
             self.n_timed += 1
             if done is not None:
                 done(int(t_us), dest)
+
+
+    def _views(self, dest: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """The kernel's views of a destination: (C, H, W/4) uint32 or (H/4, W/4, 4, C·4)."""
+        if dest is None:
+            return _EMPTY3, _EMPTY4
+        if self.layout == "chw":
+            return dest.view(np.uint32), _EMPTY4
+        return _EMPTY3, dest.reshape(*self.shape[:3], -1)
 
 
 _EMPTY3 = np.zeros((0, 0, 0), np.uint32)
