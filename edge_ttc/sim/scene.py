@@ -8,6 +8,7 @@ move the object.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -138,3 +139,21 @@ def _tip_reflectance(rng, body: float, sc) -> float:
         if abs(math.log(tip / body)) >= sc.tip_contrast_min:
             return tip
     return tip
+
+
+def transformed(scene: Scene, rotation_deg: float = 0.0,
+                shift_m: tuple[float, float] = (0.0, 0.0)) -> Scene:
+    """The same scene with the flight rotated by ``rotation_deg`` about the optical axis (+X
+    towards +Y) and then translated by ``shift_m`` = (ΔX, ΔY) parallel to the camera plane.
+
+    Depth and timing are unchanged, so the impact moves to R_z·(X, Y) + (ΔX, ΔY) at the same
+    time. With ``simulate(..., scene=transformed(...))`` this is the ground truth the event
+    augmentations (``edge_ttc.augment``) are checked against.
+    """
+    a = math.radians(rotation_deg)
+    rot = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0],
+                    [0.0, 0.0, 1.0]])
+    tr = scene.trajectory
+    pos = tr.pos @ rot.T + np.array([shift_m[0], shift_m[1], 0.0])
+    traj = dataclasses.replace(tr, pos=pos, vel=tr.vel @ rot.T)
+    return dataclasses.replace(scene, trajectory=traj)
