@@ -225,23 +225,40 @@ def patch_figures(events: np.ndarray, profile) -> dict:
             "readout_patch4_ms_p99": fig["readout_ms_p99"]}
 
 
-def render_figures(events: np.ndarray, profile, seconds: float) -> dict:
-    """render() in-process after warm-up: into fresh memory (the call as written) and into a
-    reused output array (what a dataset builder does; no page faults)."""
+def render_figures(events: np.ndarray, profile, seconds: float, repeats: int = 3) -> dict:
+    """render() in-process after a full-size warm-up (this VM backs fresh guest memory slowly
+    the first time): into fresh memory (the call as written: the kernel zeroes each new page)
+    and into a reused output array (what a dataset builder does). Medians of ``repeats``."""
     from edge_ttc.filterbank import render
 
-    t0 = time.perf_counter()
     t_us, x = render(events, profile)
-    fresh = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    render(events, profile, out=x)
-    reused = time.perf_counter() - t0
     n = int(t_us.size)
     del x
-    return {"render_readouts": n, "render_s": round(fresh, 3),
-            "render_realtime_factor": round(seconds / fresh, 2),
-            "render_reused_out_s": round(reused, 3),
-            "render_reused_out_realtime_factor": round(seconds / reused, 2)}
+    fresh = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        _, x = render(events, profile)
+        fresh.append(time.perf_counter() - t0)
+        del x
+    out = np.empty((n, *profile.filterbank.shape), np.uint8)
+    reused = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        render(events, profile, out=out)
+        reused.append(time.perf_counter() - t0)
+    del out
+    f, r = float(np.median(fresh)), float(np.median(reused))
+    return {"render_readouts": n, "render_s": round(f, 3),
+            "render_realtime_factor": round(seconds / f, 2),
+            "render_s_all": [round(v, 3) for v in fresh],
+            "render_reused_out_s": round(r, 3),
+            "render_reused_out_realtime_factor": round(seconds / r, 2),
+            "output_gb_per_s_of_stream": round(n * x_bytes(profile) / seconds / 1e9, 2)}
+
+
+def x_bytes(profile) -> int:
+    c, h, w = profile.filterbank.shape
+    return c * h * w
 
 
 # -- peers -------------------------------------------------------------------------------------

@@ -16,6 +16,7 @@ from edge_ttc.errors import ConfigError
 
 HELP = "turn a recording into filterbank tensors (npz: x uint8 N,C,H,W and t_us) and PNGs"
 GAP = 4  # pixels between channel tiles in a PNG mosaic
+MAX_OUTPUT_BYTES = 8 << 30  # the npz is written from memory
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -50,6 +51,7 @@ def run(args) -> int:
     t0 = time.perf_counter()
     events = read_events(source, args.geometry)
     t1 = time.perf_counter()
+    _check_size(events, profile, args, source)
     t_us, x, counters = render_counted(events, profile, start_us=args.start_us,
                                        end_us=args.end_us)
     t2 = time.perf_counter()
@@ -91,6 +93,25 @@ def _check_geometry(width: int, height: int, profile, source: Path) -> None:
             f"{source}: a {width}x{height} recording, but profile {profile.name!r} is for a "
             f"{s.width}x{s.height} sensor (its crop would be wrong); use a profile for this "
             "geometry or --set sensor.width=... --set sensor.height=... --set filterbank.crop=..."
+        )
+
+
+def _check_size(events, profile, args, source: Path) -> None:
+    """Refuse, with advice, a render that cannot fit in memory (a long recording, or a
+    timestamp jump in a damaged one)."""
+    from edge_ttc.filterbank import readout_times
+
+    t = readout_times(events, profile)
+    if args.start_us is not None:
+        t = t[t >= args.start_us]
+    if args.end_us is not None:
+        t = t[t <= args.end_us]
+    c, h, w = profile.filterbank.shape
+    need = t.size * c * h * w
+    if need > MAX_OUTPUT_BYTES:
+        raise ConfigError(
+            f"{source}: {t.size} readouts would need {need / 1e9:.1f} GB; choose a time range "
+            f"with --start-us/--end-us (readouts span {t[0]}..{t[-1]} us)"
         )
 
 
