@@ -10,8 +10,9 @@ over the state happens per step. A readout computes α^(n-r_c)·S for every valu
 pass); channel c is *folded* (``S ← α^(n-r_c)·S``, ``r_c ← n``, in that same pass) only when its
 growth (n-r_c)·Δ/τ_c would pass ``GROWTH_LIMIT`` (e^30) by the next readout. With the dart
 profile the 200 µs channels fold every 6th readout (growth e^5 per 1 ms), the 0.5 s channels
-about every 40 s; the weights therefore stay below e^(30 + period/τ) (e^45 for ball), far inside
-float32, whose relative precision does not care about the scale. Folding rarely is also more
+every 15 s; the weights therefore stay below e^max(30, period/τ_min) (e^30 for dart and ball;
+the profile refuses period/τ_min > 60), far inside float32, whose relative precision does not
+care about the scale. Folding rarely is also more
 accurate than folding at every readout: a slow channel is not rounded 1000 times a second.
 The fold schedule depends only on the boundary sequence, never on the chunking or on whether a
 readout is materialised, so skipped readouts leave the state bit-identical.
