@@ -17,6 +17,7 @@ HELP = "run a benchmark (filterbank, ...) and print its figures"
 
 # name -> module
 BENCHMARKS: dict[str, str] = {
+    "decode": "edge_ttc.events.bench",
     "filterbank": "edge_ttc.filterbank.bench",
 }
 

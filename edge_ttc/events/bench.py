@@ -16,6 +16,7 @@ separate process that streams a file of at least 2 GB.
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import subprocess
@@ -27,6 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from edge_ttc.events import EVENT_DTYPE, EventReader, read_events, write_events
+
+HELP = "decode speed against faery and expelliarmus (one core), and streaming RSS"
 
 REAL = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"
 SOURCES = {
@@ -168,8 +171,8 @@ def stream_rss(path: Path, min_bytes: int) -> dict:
 
 
 def run_decode_bench(n_events: int = 20_000_000, out_dir: Path = Path("bench-out"),
-                     repeat: int = 3, rss_bytes: int = 2 << 30) -> dict:
-    if hasattr(os, "sched_setaffinity"):
+                     repeat: int = 3, rss_bytes: int = 2 << 30, pin: bool = True) -> dict:
+    if pin and hasattr(os, "sched_setaffinity"):  # per-core figures
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     files = make_files(out_dir, n_events)
     report = {"events_per_file": n_events, "cores": 1}
@@ -178,3 +181,16 @@ def run_decode_bench(n_events: int = 20_000_000, out_dir: Path = Path("bench-out
     if rss_bytes:
         report["streaming_rss"] = stream_rss(files["evt3"], rss_bytes)
     return report
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--events", type=int, default=20_000_000, help="events per test file")
+    parser.add_argument("--out", type=Path, default=Path("bench-out"),
+                        help="folder for the generated test files (kept for reruns)")
+    parser.add_argument("--repeat", type=int, default=3, help="timed runs per tool (best kept)")
+    parser.add_argument("--rss-gb", type=float, default=2.0,
+                        help="size of the streaming-RSS file in GiB (0 skips it)")
+
+
+def run(args: argparse.Namespace) -> dict:
+    return run_decode_bench(args.events, args.out, args.repeat, int(args.rss_gb * (1 << 30)))
