@@ -22,6 +22,9 @@ COMMANDS: dict[str, str] = {
     "show": "edge_ttc.sim.show",
     "filterbank": "edge_ttc.filterbank.cli",
     "export": "export.cli",
+    "run": "edge_ttc.runtime.cmd_run",
+    "profile": "edge_ttc.runtime.cmd_profile",
+    "demo": "edge_ttc.runtime.demo",
     "listen": "firmware_bridge.cli",
     "bench": "edge_ttc.bench",
 }

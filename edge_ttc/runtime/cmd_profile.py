@@ -1,0 +1,181 @@
+"""`edge-ttc profile`: the loop as a benchmark; latency.json, latency.md, latency.png.
+
+    edge-ttc profile --source rec/dart_00000 --realtime --rate-mev-s 5 --repeat 20 --out rep/
+    edge-ttc profile --reference            # regenerates profiles/reports/ (all reference cases)
+
+Frames go to a pseudo-terminal read by `edge-ttc listen` in another process (the robot side),
+so the send stage is a real non-blocking write and the report says what the receiver got.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+from pathlib import Path
+
+from edge_ttc.runtime.cmd_run import add_common, loop_options
+
+HELP = "benchmark the real-time loop on a recording: per-stage and end-to-end latency reports"
+
+REFERENCE_CASES = (("dart", 1.0), ("dart", 5.0), ("dart", 20.0), ("ball", 20.0))
+REFERENCE_SEED = 2024
+MIN_STEPS = 1000
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    add_common(parser, source_required=False)
+    parser.add_argument("--out", metavar="DIR", help="report folder (required unless "
+                        "--reference)")
+    parser.add_argument("--rate-mev-s", type=float, default=0.0, metavar="R",
+                        help="add uniform background events at R million events/s")
+    parser.add_argument("--burst", metavar="RATE,START_MS,DURATION_MS",
+                        help="a background burst, e.g. 50,200,100: 50 Mev/s for 100 ms "
+                             "from 200 ms after the first event")
+    parser.add_argument("--repeat", type=int, default=1, metavar="K",
+                        help="replay the source K times back to back, time continuing")
+    parser.add_argument("--serial", default="pty", metavar="pty|PORT|none",
+                        help="pty (default): a pseudo-terminal read by a listener process")
+    parser.add_argument("--listener", default="python", metavar="python|PATH",
+                        help="the receiver on the pty: edge-ttc listen, or the C listener's "
+                             "path")
+    parser.add_argument("--seed", type=int, default=0, help="background event seed")
+    parser.add_argument("--reference", action="store_true",
+                        help="regenerate the reference reports (profiles/reports/, or --out): "
+                             "simulated dart at 1, 5, 20 Mev/s and ball at 20 Mev/s, paced")
+
+
+def run(args: argparse.Namespace) -> int:
+    from edge_ttc.runtime.realtime import pin_thread_env
+
+    pin_thread_env()
+    from edge_ttc.errors import ConfigError
+
+    if args.reference:
+        return reference(args)
+    if not args.source or not args.out:
+        raise ConfigError("profile needs --source and --out (or --reference)")
+    report = profile_once(args, args.profile, args.source, args.rate_mev_s, args.repeat,
+                          Path(args.out))
+    print(_line(report, args.out))
+    return 0
+
+
+def profile_once(args, profile_spec: str, source_spec: str, rate: float, repeat: int,
+                 out: Path, title: str = "") -> dict:
+    from edge_ttc.runtime import session as S
+    from edge_ttc.runtime.infer import model_id
+    from edge_ttc.runtime.realtime import machine
+    from edge_ttc.runtime.report import build_report, write_reports
+    from edge_ttc.runtime.sources import Burst, open_source
+
+    profile = S.load(profile_spec, args.overrides)
+    opts = loop_options(args)
+    runner, model_path = S.open_model(profile, args.model)
+    burst = Burst.parse(args.burst) if args.burst else None
+    source = open_source(source_spec, profile, geometry=args.geometry, repeat=repeat,
+                         rate_mev_s=rate, burst=burst, paced=opts.mode == "paced",
+                         seed=args.seed)
+    out.mkdir(parents=True, exist_ok=True)
+    receiver = link = None
+    if args.serial == "pty":
+        cmd = S.listener_command(args.listener)
+        receiver = S.PtyReceiver(cmd, out / "frames.jsonl")
+        port = receiver.path
+    else:
+        port = "" if args.serial in ("none", "") else args.serial
+    m = machine()
+    try:
+        if port:
+            link = S.open_link(profile, port, None, model_id(runner.contract, runner.path))
+            if receiver is not None and not receiver.wait_for(1):
+                raise S.ReceiverError(f"the receiver on {port} never got the HELLO")
+        with open(out / "alerts.jsonl", "w") as fh:
+            result, _ = S.Session(profile, runner, model_path, source, link, opts).run([fh])
+    finally:
+        if link is not None:
+            link.flush(2.0)
+            link.close()
+        if receiver is not None:
+            receiver.finish()
+    serial = {"port": args.serial, "link": S.link_report(link)}
+    if receiver is not None:
+        serial.update(receiver.summary())
+    command = "edge-ttc " + " ".join(sys.argv[1:]) if not args.reference else (
+        f"edge-ttc profile --reference  # case: {profile.name} at {rate:g} Mev/s")
+    report = build_report(result, profile=profile.name, model=str(model_path),
+                          model_sha256=runner.contract.get("checkpoint_sha256"),
+                          source=source.describe(), machine=m, command=command, serial=serial)
+    write_reports(out, report, result.rows, title=title or f"{profile.name}: {source_spec}")
+    return report
+
+
+def _line(r: dict, where) -> str:
+    e = r["end_to_end_ms"]
+    return (f"{where}: {r['profile']} {r['mode']}: {r['steps']} steps, end to end p50 "
+            f"{e['p50']} p99 {e['p99']} max {e['max']} ms (budget {r['budget_ms']:g}), "
+            f"misses {r['deadline_misses']} ({r['deadline_miss_pct']} %: {r['late_steps']} "
+            f"late, {r['shed_readouts']} shed), {r['events_per_s']:.0f} events/s")
+
+
+def reference(args: argparse.Namespace) -> int:
+    """Simulate the reference recordings and profile every reference case, paced."""
+    from edge_ttc.profiles import load_profile
+    from edge_ttc.sim import SimConfig, simulate, with_noise, write_recording
+
+    out = Path(args.out) if args.out else Path(load_profile("dart").source).parent / "reports"
+    args.realtime = True
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="edge-ttc-ref-") as tmp:
+        recs = {}
+        for obj in sorted({c[0] for c in REFERENCE_CASES}):
+            res = simulate(with_noise(SimConfig(object=obj), "default"), REFERENCE_SEED, 0)
+            recs[obj] = (write_recording(Path(tmp) / obj, res), res.meta)
+        for obj, rate in REFERENCE_CASES:
+            folder, meta = recs[obj]
+            period = load_profile(obj).filterbank.readout_period_us
+            steps = math.ceil(meta["duration_us"] / period)
+            repeat = max(1, math.ceil(MIN_STEPS / steps))
+            name = f"{obj}-{rate:g}mev"
+            r = profile_once(args, obj, str(folder), rate, repeat, out / name,
+                             title=f"{obj}, {rate:g} Mev/s background, paced, x{repeat}")
+            print(_line(r, out / name), flush=True)
+            rows.append((name, obj, rate, repeat, r))
+    (out / "README.md").write_text(_index(rows))
+    (out / "summary.json").write_text(json.dumps(
+        {name: {k: r[k] for k in ("budget_ms", "end_to_end_ms", "deadline_misses",
+                                  "deadline_miss_pct", "shed_readouts", "late_steps", "steps",
+                                  "events_per_s", "workers", "early_readout_us")}
+         for name, _, _, _, r in rows}, indent=2) + "\n")
+    return 0
+
+
+def _index(rows) -> str:
+    lines = [
+        "# Reference latency reports",
+        "",
+        "Regenerate all of them (simulated recordings, seed "
+        f"{REFERENCE_SEED}, paced at the sensor clock, frames to a pty read by "
+        "`edge-ttc listen` in another process):",
+        "",
+        "```",
+        "edge-ttc profile --reference",
+        "```",
+        "",
+        "The machine is shared and noisy: figures vary between runs; each report records the "
+        "machine and its load average.",
+        "",
+        "| case | laps | steps | e2e p50 | p95 | p99 | max (ms) | budget | misses | shed |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, _obj, _rate, repeat, r in rows:
+        e = r["end_to_end_ms"]
+        lines.append(f"| [{name}]({name}/latency.md) | {repeat} | {r['steps']} | {e['p50']} | "
+                     f"{e['p95']} | {e['p99']} | {e['max']} | {r['budget_ms']:g} | "
+                     f"{r['deadline_misses']} ({r['deadline_miss_pct']} %) | "
+                     f"{r['shed_readouts']} |")
+    model = rows[0][4].get("model") if rows else "?"
+    lines += ["", f"Model: `{model}`.", ""]
+    return "\n".join(lines)

@@ -1,0 +1,104 @@
+"""Process and thread set-up for the real-time loop.
+
+- Thread counts pinned before the libraries start their pools: numba kernels here are
+  single-threaded (``NUMBA_NUM_THREADS=1``), onnxruntime gets ``[model] threads`` intra-op
+  threads and no spinning (model.session_options), OpenMP/BLAS pools 1.
+- The garbage collector is frozen after warm-up (``gc.freeze``: everything alive then is never
+  scanned again) and disabled while the loop runs; nothing in the loop allocates arrays, so
+  there is nothing for it to do there. Re-enabled afterwards.
+- The GIL switch interval drops from 5 ms to 100 µs while the loop runs: when the inference
+  thread comes back from onnxruntime it waits at most that long for the ingest thread's
+  Python code (both spend most of their time in numba / onnxruntime with the GIL released).
+- Each loop thread lowers its timer slack to 1 µs (Linux ``prctl``), so a paced ``sleep``
+  wakes within microseconds of its deadline instead of the default 50 µs later.
+- Optional CPU affinity per thread (``[latency] affinity``), Linux only.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import ctypes.util
+import gc
+import os
+import sys
+
+PR_SET_TIMERSLACK = 29
+SWITCH_INTERVAL_S = 1e-4
+_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+        "MKL_NUM_THREADS": "1"}
+
+
+def pin_thread_env() -> dict[str, str]:
+    """Thread-count environment for libraries not yet imported (existing values win)."""
+    for k, v in _ENV.items():
+        os.environ.setdefault(k, v)
+    return {k: os.environ[k] for k in _ENV}
+
+
+_libc = None
+
+
+def _prctl():
+    global _libc
+    if _libc is None:
+        name = ctypes.util.find_library("c")
+        _libc = ctypes.CDLL(name, use_errno=True) if name else False
+    return _libc or None
+
+
+def thread_setup(cpu: int | None = None) -> dict:
+    """Call at the start of a loop thread: timer slack, optional affinity. What was done."""
+    done: dict = {}
+    libc = _prctl() if sys.platform.startswith("linux") else None
+    if libc is not None:
+        done["timerslack_ns"] = 1 if libc.prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0 else None
+    if cpu is not None and hasattr(os, "sched_setaffinity"):
+        try:
+            os.sched_setaffinity(0, {cpu})  # Linux: pid 0 is the calling thread
+            done["cpu"] = cpu
+        except OSError as exc:
+            done["cpu_error"] = f"cpu {cpu}: {exc.strerror}"
+    return done
+
+
+@contextlib.contextmanager
+def loop_mode():
+    """gc frozen and off, short GIL switch interval; restored on exit."""
+    was_enabled = gc.isenabled()
+    old_switch = sys.getswitchinterval()
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(old_switch)
+        gc.unfreeze()
+        if was_enabled:
+            gc.enable()
+
+
+def machine() -> dict:
+    """What ran the loop: for reports (latency figures mean little without it)."""
+    import platform
+
+    info = {"hostname": platform.node(), "platform": platform.platform(),
+            "python": platform.python_version(), "cpus": os.cpu_count()}
+    with contextlib.suppress(OSError):
+        info["cpus_usable"] = len(os.sched_getaffinity(0))
+    with contextlib.suppress(OSError, ValueError):
+        for line in open("/proc/cpuinfo"):  # noqa: SIM115 - read once
+            if line.startswith("model name"):
+                info["cpu_model"] = line.split(":", 1)[1].strip()
+                break
+    with contextlib.suppress(OSError):
+        info["load_average"] = [round(x, 2) for x in os.getloadavg()]
+    versions = {}
+    for mod in ("numpy", "numba", "onnxruntime"):
+        m = sys.modules.get(mod)
+        if m is not None:
+            versions[mod] = getattr(m, "__version__", "?")
+    info["versions"] = versions
+    return info
