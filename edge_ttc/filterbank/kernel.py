@@ -12,8 +12,8 @@ growth (n-r_c)·Δ/τ_c would pass ``GROWTH_LIMIT`` (e^30) by the next readout. 
 profile the 200 µs channels fold every 6th readout (growth e^5 per 1 ms), the 0.5 s channels
 every 15 s; the weights therefore stay below e^max(30, period/τ_min) (e^30 for dart and ball;
 the profile refuses period/τ_min > 60), far inside float32, whose relative precision does not
-care about the scale. Folding rarely is also more
-accurate than folding at every readout: a slow channel is not rounded 1000 times a second.
+care about the scale. Folding rarely is also more accurate than folding at every readout: a
+slow channel is not rounded 1000 times a second.
 The fold schedule depends only on the boundary sequence, never on the chunking or on whether a
 readout is materialised, so skipped readouts leave the state bit-identical.
 
