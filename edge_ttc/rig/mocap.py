@@ -349,10 +349,7 @@ class Gap:
     t0_s: float
     t1_s: float
     filled: bool
-
-    @property
-    def duration_s(self) -> float:
-        return self.t1_s - self.t0_s
+    duration_s: float  # the time no sample covers: missing frames times the frame period
 
     def describe(self) -> str:
         state = "filled" if self.filled else "NOT filled"
@@ -375,7 +372,7 @@ def find_gaps(t: np.ndarray, pos: np.ndarray, frames: np.ndarray, name: str,
         if b - a > 1:
             duration = t[b] - t[a] - dt  # the time no sample covered
             gaps.append(Gap(name, int(frames[a + 1]), int(frames[b - 1]), float(t[a + 1]),
-                            float(t[b - 1]), duration <= max_gap_s + 1e-9))
+                            float(t[b - 1]), duration <= max_gap_s + 1e-9, float(duration)))
     return gaps
 
 

@@ -444,6 +444,22 @@ def _mocap_data(path, rc, t_frames, markers, clock, schedule, rng) -> MocapData:
                      {ch.name: ch})
 
 
+def simulate_sync(rc: RigSimConfig, clock: Clock, duration_us: float, key: int = 0
+                  ) -> tuple[np.ndarray, MocapData]:
+    """Only the sync box in front of the camera (and the sensor's noise): events and mocap."""
+    cam, cfg = camera(rc), sim_config(rc)
+    rng = _rng(rc, 3, key)
+    schedule = sync_schedule(rc)
+    sim = PixelSim(cam, cfg, np.full((cam.height, cam.width), 0.08 * rc.lux / 1000), rng)
+    add_sync_blinks(sim, rc, cam, schedule)
+    events = sim.events(rng, duration_us, rc.lux)
+    t_frames = np.arange(0, clock.mocap_s(duration_us), 1.0 / rc.mocap_rate_hz)
+    markers: dict[str, np.ndarray] = {}
+    _add_sync_mocap(markers, rc, cam, mocap_from_cam_pose(rc, rng), clock.dvs_us(t_frames),
+                    schedule)
+    return events, _mocap_data("sync.csv", rc, t_frames, markers, clock, schedule, rng)
+
+
 # -- shots --------------------------------------------------------------------------------------
 def marker_name(rc: RigSimConfig) -> str:
     return "Ball:Ball" if rc.object == "ball" else "Dart:Dart"
