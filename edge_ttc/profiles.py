@@ -244,7 +244,9 @@ class LatencyConfig:
     serial on another (numba and onnxruntime release the GIL); ``1`` does everything in one.
     ``early_readout_us`` > 0 reads the filterbank out that long before each boundary and, at
     the boundary, requantises only the blocks that later events touched (same bytes, less on
-    the critical path). ``affinity`` optionally pins the two threads to these CPUs.
+    the critical path). ``affinity`` optionally pins the two threads to these CPUs;
+    ``rt_priority`` > 0 runs them under SCHED_FIFO (what a dedicated robot computer would do;
+    needs the privilege, else it is reported and the loop runs at normal priority).
     """
 
     budget_us: int = 1000
@@ -252,6 +254,7 @@ class LatencyConfig:
     early_readout_us: int = 400
     ingest_slice_us: int = 200  # paced replay: how often the ingest thread takes new events
     affinity: tuple[int, ...] = ()
+    rt_priority: int = 0  # > 0: SCHED_FIFO at this priority for the loop threads (Linux, root)
     timing_slots: int = 1 << 18  # steps whose stage timings are kept (a ring)
 
     def __post_init__(self) -> None:
@@ -264,6 +267,8 @@ class LatencyConfig:
         if len(self.affinity) not in (0, 1, 2) or any(c < 0 for c in self.affinity):
             raise ConfigError(f"[latency] affinity must list 0, 1 or 2 CPU numbers, got "
                               f"{list(self.affinity)}")
+        if not 0 <= self.rt_priority <= 99:
+            raise ConfigError(f"[latency] rt_priority must be in 0..99, got {self.rt_priority}")
         if self.timing_slots < 1024:
             raise ConfigError(f"[latency] timing_slots must be >= 1024, got {self.timing_slots}")
 

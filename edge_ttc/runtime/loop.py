@@ -24,7 +24,8 @@ Modes:
   are exactly the offline evaluation's; end to end is compute latency plus that wait.
 
 Load shedding (paced and live only), stated and counted: (1) a readout is *stale* when the next
-boundary has already passed by the time the ingest thread reaches it; it is skipped — the
+boundary has already passed by the time the ingest thread reaches it (live input: the next
+boundary's events have arrived and this one's are older than the budget); it is skipped — the
 filterbank passes the boundary without materialising it, which leaves its state bit-identical,
 and every event is still ingested, so later readouts are exact; (2) when a new readout is ready
 while the previous one still waits for the inference thread, the waiting one is dropped (only
@@ -60,6 +61,8 @@ from edge_ttc.runtime.sources import warm_up as warm_sources
 from firmware_bridge.protocol import Alert
 
 N_SLOTS = 3  # one being written, one waiting, one being inferred
+TAIL_US = 50  # paced replay: an ingest just before each boundary, so little is left after it
+SPIN_US = 20  # paced replay: the inference thread polls from this long before each boundary
 MODES = ("fast", "paced", "live")
 
 
@@ -73,6 +76,8 @@ class LoopOptions:
     record_predictions: bool = False  # keep every processed readout's outputs
     readout_hook: Callable[[int, np.ndarray], None] | None = None  # tests: each readout
     affinity: tuple[int, ...] | None = None  # None: the profile's
+    spin_us: int | None = None  # paced: inference thread polls this long before b (None: SPIN_US)
+    tail_us: int | None = None  # paced: last ingest this long before b (None: TAIL_US)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -126,6 +131,9 @@ class Loop:
             early = 0  # nothing to hide in fast replay; the early kernel writes patch4 only
         self.early_us = min(early, self.period - fbc.step_us) if early else 0
         self.affinity = lat.affinity if opts.affinity is None else opts.affinity
+        self.rt_priority = lat.rt_priority
+        self.spin_us = SPIN_US if opts.spin_us is None else opts.spin_us
+        self.tail_us = TAIL_US if opts.tail_us is None else opts.tail_us
         self.fb = FilterBank(profile, layout=runner.layout)
         self.slots = [np.zeros((1, *self.fb.shape), np.uint8) for _ in range(N_SLOTS)]
         self._slot_targets = [_fixed_target(s[0]) for s in self.slots]
@@ -160,6 +168,7 @@ class Loop:
         self.status_interval_ns = int(1e9 / profile.serial.status_hz) \
             if profile.serial.status_hz > 0 else 0
         self._next_status_ns = 0
+        self._next_due_ns = 0  # paced: wall-clock ns of the next boundary
         self.thread_setup: dict = {}
         self.wall_ns = 0
         self.sensor_span_us = 0
@@ -209,7 +218,7 @@ class Loop:
 
     def _guard(self, fn, index: int) -> None:
         cpu = self.affinity[index] if len(self.affinity) > index else None
-        self.thread_setup[threading.current_thread().name] = thread_setup(cpu)
+        self.thread_setup[threading.current_thread().name] = thread_setup(cpu, self.rt_priority)
         try:
             fn()
         except BaseException as exc:  # surfaced by run(); the other thread stops too
@@ -236,6 +245,7 @@ class Loop:
         ns_per_us = 1000.0 / speed
         t_stop = t_first + int(self.opts.max_seconds * 1e6) if self.opts.max_seconds else None
         slice_us, early_us = self.profile.latency.ingest_slice_us, self.early_us
+        tail_us, budget_ns = self.tail_us, self.budget_ns
         step, k, n_in_last = 0, 0, 0
         acc_src = acc_ing = early_ns = 0
         step_start = clock()  # fast replay: the step's events are "complete" from here on
@@ -277,6 +287,8 @@ class Loop:
                     nxt = min(b, s_now + slice_us)
                     if early is not None and not early.active and b - early_us > s_now:
                         nxt = min(nxt, b - early_us)
+                    if b - tail_us > s_now:  # leave only the last few µs for after b
+                        nxt = min(nxt, b - tail_us)
                     dt = wall0 + (nxt - s0) * ns_per_us - clock()
                     if dt > 0:
                         time.sleep(dt * 1e-9)
@@ -285,9 +297,9 @@ class Loop:
             if paced:
                 complete = int(wall0 + (b - s0) * ns_per_us)
                 stale = s0 + (clock() - wall0) / ns_per_us >= b + P
-            elif live:
+            elif live:  # stale: a newer boundary is complete and this one is over budget
                 complete = src.arrival_ns
-                stale = src.buffered_until() >= b + P
+                stale = src.buffered_until() >= b + P and clock() - complete > budget_ns
             else:
                 complete, stale = step_start, False
             k = self._boundary(b, step, k, complete, stale, acc_src, acc_ing, early_ns,
@@ -298,6 +310,8 @@ class Loop:
             step += 1
             b += P
             self.sensor_span_us = b - t_first
+            if paced:
+                self._next_due_ns = int(wall0 + (b - s0) * ns_per_us)
             if t_stop is not None and b > t_stop:
                 self.end_reason = "max seconds"
                 return
@@ -315,6 +329,7 @@ class Loop:
         r[T.INGEST_NS] = ing_ns
         r[T.EVENTS] = n_events
         flags = T.PRESENT if present else 0
+        r[T.DUE_NS] = time.perf_counter_ns()
         if stale:
             if early is not None and early.active:
                 early.cancel()
@@ -357,6 +372,7 @@ class Loop:
             if self._stop:
                 return k
         _signal(self._ready)
+        time.sleep(0)  # let go of the GIL now: the inference thread wants it at once
         if old >= 0:  # the waiting readout is stale now: shed it
             data = self.table.data
             data[self.slot_row[old], T.FLAGS] |= T.SHED
@@ -368,7 +384,11 @@ class Loop:
         return k  # unreachable with three slots
 
     def _infer_loop(self) -> None:
+        spin = self.opts.mode == "paced" and self.spin_us > 0
+        clock = time.perf_counter_ns
         while True:
+            if spin and self._pending < 0:
+                self._spin_until_ready(clock)
             self._ready.acquire(True, 0.05)
             with self._mutex:
                 k = self._pending
@@ -383,6 +403,20 @@ class Loop:
             self._process(k)
             with self._mutex:
                 self._busy = -1
+
+    def _spin_until_ready(self, clock) -> None:
+        """Paced replay: sleep until just before the next boundary, then poll for its
+        readout instead of sleeping on a lock. Waking a thread on another CPU takes tens of
+        µs here (a virtual machine's IPI); polling costs ~0.1 ms of CPU per step instead."""
+        due = self._next_due_ns
+        if not due:
+            return
+        dt = due - self.spin_us * 1000 - clock()
+        if dt > 0:
+            time.sleep(dt * 1e-9)
+        limit = due + self.budget_ns
+        while self._pending < 0 and not self._a_done and not self._stop and clock() < limit:
+            time.sleep(0)
 
     def _process(self, k: int) -> None:
         """Inference, smoother + policy, frames, timings of slot k's readout."""

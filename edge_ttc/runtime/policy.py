@@ -4,9 +4,9 @@ Two small state machines, one per thread of the loop:
 
 - ``Presence`` (ingest thread, every boundary, shed or not): is the object in view? A window
   holds the object when its in-crop event count exceeds the background level by
-  ``min_events`` and ``noise_sigmas`` Poisson deviations. The level is a running estimate
-  that follows drops at once and rises with time constant ``background_tau_s`` (ten times
-  slower while the object is present, so a long ball flight does not teach it the ball).
+  ``min_events`` and ``noise_sigmas`` Poisson deviations. The level is a running mean with
+  time constant ``background_tau_s`` (ten times slower while the object is present, so a long
+  ball flight does not teach it the ball) that follows a drop beyond that margin at once.
   After ``lost_after`` windows without the object it is *lost*; each new acquisition gets a
   new track number.
 - ``AlertPolicy`` (inference thread, every processed readout): while the object is present
@@ -53,9 +53,9 @@ class Presence:
         cfg, n = self.cfg, float(n_events)
         if self.level < 0:
             self.level = n
-        threshold = self.level + max(cfg.min_events, cfg.noise_sigmas * math.sqrt(self.level))
-        now = n >= threshold and n >= cfg.min_events
-        if n < self.level:
+        margin = max(cfg.min_events, cfg.noise_sigmas * math.sqrt(self.level))
+        now = n >= self.level + margin and n >= cfg.min_events
+        if n < self.level - margin:  # the background really dropped (not noise): follow it
             self.level = n
         else:
             self.level += (self.rise * 0.1 if now else self.rise) * (n - self.level)

@@ -11,7 +11,8 @@
   Python code (both spend most of their time in numba / onnxruntime with the GIL released).
 - Each loop thread lowers its timer slack to 1 µs (Linux ``prctl``), so a paced ``sleep``
   wakes within microseconds of its deadline instead of the default 50 µs later.
-- Optional CPU affinity per thread (``[latency] affinity``), Linux only.
+- Optional CPU affinity per thread (``[latency] affinity``) and SCHED_FIFO real-time
+  priority (``[latency] rt_priority``), Linux only.
 """
 
 from __future__ import annotations
@@ -47,9 +48,17 @@ def _prctl():
     return _libc or None
 
 
-def thread_setup(cpu: int | None = None) -> dict:
-    """Call at the start of a loop thread: timer slack, optional affinity. What was done."""
+def thread_setup(cpu: int | None = None, rt_priority: int = 0) -> dict:
+    """Call at the start of a loop thread: timer slack, optional affinity and real-time
+    priority. Returns what was done (and what was refused)."""
     done: dict = {}
+    if rt_priority > 0 and hasattr(os, "sched_setscheduler"):
+        try:  # Linux: pid 0 is the calling thread
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+            done["sched"] = f"SCHED_FIFO {rt_priority}"
+        except OSError as exc:
+            done["sched_error"] = f"SCHED_FIFO {rt_priority}: {exc.strerror}"
+
     libc = _prctl() if sys.platform.startswith("linux") else None
     if libc is not None:
         done["timerslack_ns"] = 1 if libc.prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0 else None

@@ -15,12 +15,13 @@ import numpy as np
 
 from edge_ttc.runtime import timing as T
 
-STAGE_ORDER = ("source", "ingest", "early_readout", "readout", "queue", "inference", "smoother",
-               "send")
+STAGE_ORDER = ("source", "ingest", "early_readout", "tail", "readout", "queue", "inference",
+               "smoother", "send")
 STAGE_WORDS = {
     "source": "decode + added background",
     "ingest": "filterbank ingest",
     "early_readout": "readout before the boundary (off the critical path)",
+    "tail": "events complete → readout starts (wake-up, last events ingested)",
     "readout": "readout after the boundary (late blocks / full)",
     "queue": "hand-off to the inference thread",
     "inference": "onnxruntime",
@@ -50,17 +51,39 @@ def build_report(result, **meta) -> dict:
 
 def write_reports(out_dir: str | os.PathLike, report: dict, rows: np.ndarray,
                   title: str = "") -> list[Path]:
-    """latency.json, latency.md and (with matplotlib) latency.png in ``out_dir``."""
+    """latency.json, latency.md, steps.npz and (with matplotlib) latency.png in ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / "latency.json", out / "latency.md"]
     paths[0].write_text(json.dumps(report, indent=2, default=_plain) + "\n")
+    np.savez_compressed(out / "steps.npz", **step_columns(rows))
+    paths.append(out / "steps.npz")
     png = out / "latency.png"
     made = plot(rows, report, png, title)
     paths[1].write_text(markdown(report, title, png.name if made else None))
     if made:
         paths.append(png)
     return paths
+
+
+def step_columns(rows: np.ndarray) -> dict[str, np.ndarray]:
+    """The per-step table in named columns (steps.npz): boundary, end to end (NaN when
+    shed), lag (events complete -> the ingest thread reached the boundary, shed steps too),
+    stage durations (ms), in-crop events, and the flags as booleans."""
+    f = rows[:, T.FLAGS]
+    done = (f & T.DONE) != 0
+    e2e = np.where(done, (rows[:, T.DONE_NS] - rows[:, T.COMPLETE_NS]) / 1e6, np.nan)
+    lag = (rows[:, T.DUE_NS] - rows[:, T.COMPLETE_NS]) / 1e6  # how late b was reached
+    out = {"t_us": rows[:, T.T_US], "end_to_end_ms": e2e, "lag_ms": lag,
+           "events": rows[:, T.EVENTS],
+           "done": done, "shed": (f & T.SHED) != 0, "late": (f & T.LATE) != 0,
+           "alert": (f & T.ALERT) != 0, "present": (f & T.PRESENT) != 0,
+           "early": (f & T.EARLY) != 0}
+    for name, col in (("source_ms", T.SOURCE_NS), ("ingest_ms", T.INGEST_NS),
+                      ("readout_ms", T.READOUT_NS), ("inference_ms", T.INFERENCE_NS),
+                      ("smoother_ms", T.SMOOTHER_NS), ("send_ms", T.SEND_NS)):
+        out[name] = rows[:, col] / 1e6
+    return out
 
 
 def _plain(v):

@@ -32,7 +32,8 @@ SMOOTHER_NS = 10  # smoother + alert policy
 SEND_NS = 11  # encode + non-blocking write (ALERT and STATUS)
 EVENTS = 12  # in-crop events of the readout window
 FLAGS = 13
-N_COLS = 14
+DUE_NS = 14  # the ingest thread starts the readout (woken, last events ingested)
+N_COLS = 15
 
 # Bits of the FLAGS column.
 DONE = 1
@@ -96,6 +97,7 @@ def summarise(rows: np.ndarray, budget_us: int) -> dict:
     stages = {name: percentiles_ms(d[:, col]) for name, col in _STAGE_COLS.items()}
     early = d[(d[:, FLAGS] & EARLY) != 0]
     stages["early_readout"] = percentiles_ms(early[:, EARLY_NS])
+    stages["tail"] = percentiles_ms(d[:, DUE_NS] - d[:, COMPLETE_NS])
     stages["queue"] = percentiles_ms(d[:, START_NS] - d[:, HANDOFF_NS])
     n_steps = int(done.sum() + shed.sum())
     misses = late + int(shed.sum())

@@ -1,0 +1,314 @@
+"""The loop: same predictions as the offline path, policy and presence, sources, faults."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import runtime_util as RU
+from runtime_util import ALWAYS_ALERT, REPO, edge_ttc, read_jsonl
+
+from edge_ttc.events import EVENT_DTYPE, read_events
+from edge_ttc.filterbank import chw_to_patch4, render
+from edge_ttc.profiles import AlertConfig, load_profile
+from edge_ttc.runtime.loop import Loop, LoopOptions
+from edge_ttc.runtime.model import ModelRunner
+from edge_ttc.runtime.policy import IMMINENT, NO_ALERT, OBJECT_LOST, AlertPolicy, Presence
+from edge_ttc.runtime.smoother import BayesSmoother, smooth_sequence
+from edge_ttc.runtime.sources import BackgroundSource, Burst, FileSource, StreamSource
+
+
+@pytest.fixture(scope="session")
+def dart_recording(tmp_path_factory):
+    return RU.simulated(tmp_path_factory, "dart")
+
+
+@pytest.fixture(scope="session")
+def dart_model(tmp_path_factory):
+    return RU.exported_model(tmp_path_factory, "dart")
+
+
+SETS = [a for s in ALWAYS_ALERT for a in ("--set", s)]
+
+
+def _drain(src, step_us: int = 1000) -> np.ndarray:
+    parts, t = [], src.t_next()
+    while not src.at_end:
+        t += step_us
+        while True:
+            parts.append(src.next_chunk(t).copy())
+            if src.caught_up or src.at_end:
+                break
+    return np.concatenate(parts)
+
+
+# ---- predictions: runtime == offline ------------------------------------------------------
+
+
+def test_predictions_equal_the_offline_path(dart_recording, dart_model):
+    """render() -> chw_to_patch4 -> the same model, readout by readout, and the streaming
+    smoother equals smooth_sequence with the runtime's resets (what evaluation computes)."""
+    profile = load_profile("dart")
+    runner = ModelRunner(dart_model, profile)
+    loop = Loop(profile, runner, FileSource(dart_recording), None,
+                LoopOptions(mode="fast", record_predictions=True))
+    pred = loop.run().predictions
+    t_ref, x_ref = render(read_events(dart_recording / "events.raw"), profile)
+    outs = [runner.run(chw_to_patch4(x_ref[i:i + 1])) for i in range(len(t_ref))]
+    assert np.array_equal(pred["t_us"], t_ref)
+    assert np.array_equal(pred["tau"], np.concatenate([o[0] for o in outs]))
+    assert np.array_equal(pred["p_r"], np.concatenate([o[1] for o in outs]))
+    assert np.array_equal(pred["p_theta"], np.concatenate([o[2] for o in outs]))
+    upd = pred["updated"]
+    assert upd.sum() > 10 and not upd.all()  # the object comes into view and leaves
+    post_r, post_t = smooth_sequence(pred["p_r"][upd], pred["p_theta"][upd], profile.smoother,
+                                     resets=pred["reset"][upd])
+    assert np.array_equal(post_r, pred["post_r"][upd])
+    assert np.array_equal(post_t, pred["post_theta"][upd])
+
+
+def test_shed_readouts_leave_later_predictions_exact(dart_recording, dart_model):
+    """Live input arriving all at once sheds readouts; the ones processed are still exact."""
+    profile = load_profile("dart")
+    runner = ModelRunner(dart_model, profile)
+    with open(dart_recording / "events.raw", "rb") as fh:
+        src = StreamSource(fh.fileno(), read_bytes=4096)
+        loop = Loop(profile, runner, src, None,
+                    LoopOptions(mode="live", record_predictions=True, workers=2))
+        res = loop.run()
+    pred = res.predictions
+    t_ref, x_ref = render(read_events(dart_recording / "events.raw"), profile)
+    index = {int(t): i for i, t in enumerate(t_ref)}
+    assert res.summary["steps"] == len(t_ref)
+    assert len(pred["t_us"]) == res.summary["processed"] > 0
+    for t, tau in zip(pred["t_us"], pred["tau"], strict=True):
+        i = index[int(t)]
+        assert tau == runner.run(chw_to_patch4(x_ref[i:i + 1]))[0][0]
+
+
+# ---- policy and presence ------------------------------------------------------------------
+
+
+def _peaked(n: int, k: int, p: float) -> np.ndarray:
+    out = np.full(n, (1 - p) / (n - 1), np.float32)
+    out[k] = p
+    return out
+
+
+def test_policy_episode_hysteresis_rate_limit_and_lost():
+    cfg = AlertConfig(tau_on_s=0.05, tau_off_s=0.06, tau_imminent_s=0.01, min_confidence=0.5,
+                      confidence_hysteresis=0.1, max_rate_hz=500.0)
+    pol = AlertPolicy(cfg, BayesSmoother(4, 12))
+    pr, pt = _peaked(4, 2, 0.9), _peaked(12, 7, 0.9)
+    seen = []
+    for i, tau in enumerate([0.08, 0.055, 0.045, 0.044, 0.043, 0.058, 0.061, 0.04, 0.008]):
+        seen.append(pol.step(1000 * i, tau, pr, pt, True, 1, False))
+    # τ 0.08, 0.055: no episode yet; 0.045 starts one; 500 Hz means every 2nd readout;
+    # 0.058 is inside the hysteresis band; 0.061 ends it; 0.04 starts a new one; 0.008 imminent
+    assert seen[:2] == [NO_ALERT, NO_ALERT]
+    assert seen[2] == 0 and seen[3] == NO_ALERT and seen[4] == 0
+    assert seen[5] == NO_ALERT  # still active, rate-limited
+    assert seen[6] == NO_ALERT
+    assert seen[7] == 0 and seen[8] == NO_ALERT  # rate limit again
+    assert pol.r_bin == 2 and pol.theta_bin == 7 and pol.episodes == 2
+    assert pol.step(10_000, 0.008, pr, pt, True, 1, True) == IMMINENT | 4  # DEGRADED
+    assert pol.step(11_000, 0.008, pr, pt, False, 1, False) == OBJECT_LOST
+    assert pol.smoother.updates == 0 and not pol.active
+    assert pol.step(12_000, 0.008, pr, pt, False, 1, False) == NO_ALERT
+    x, y = pol.x_mm, pol.y_mm
+    assert math.isclose(math.hypot(x, y), 106.0, abs_tol=0.1)  # R bin 2 centre: 91-121 mm
+    assert 210 <= math.degrees(math.atan2(y, x)) % 360 <= 240  # θ bin 7
+
+
+def test_policy_needs_confidence_and_resets_on_a_new_track():
+    cfg = AlertConfig(min_confidence=0.5)
+    pol = AlertPolicy(cfg, BayesSmoother(4, 12))
+    flat_r, flat_t = np.full(4, 0.25, np.float32), np.full(12, 1 / 12, np.float32)
+    assert pol.step(0, 0.01, flat_r, flat_t, True, 1, False) == NO_ALERT
+    pr, pt = _peaked(4, 1, 0.95), _peaked(12, 3, 0.95)
+    for i in range(1, 6):
+        pol.step(1000 * i, 0.01, pr, pt, True, 1, False)
+    assert pol.active and pol.smoother.updates == 6
+    pol.step(7000, 0.01, pr, pt, True, 2, False)  # a new object: smoother starts over
+    assert pol.smoother.updates == 1 and pol.smoother.resets == 1
+
+
+def test_presence_against_background():
+    cfg = AlertConfig(min_events=100, noise_sigmas=5.0, lost_after=3, background_tau_s=0.5)
+    pres = Presence(cfg, 1000)
+    rng = np.random.default_rng(0)
+    bg = 15_000  # ~20 Mev/s of background in the crop
+    states = [pres.update(int(rng.poisson(bg))) for _ in range(300)]
+    assert not any(states)
+    states = [pres.update(int(rng.poisson(bg)) + 1500) for _ in range(30)]
+    assert all(states) and pres.track == 1
+    states = [pres.update(int(rng.poisson(bg))) for _ in range(5)]
+    assert states == [True, True, False, False, False] and pres.losses == 1
+    assert abs(pres.level - bg) < 0.05 * bg
+
+
+# ---- sources --------------------------------------------------------------------------------
+
+
+def test_repeat_continues_time_on_the_readout_grid(dart_recording):
+    ev = read_events(dart_recording / "events.raw")
+    src = FileSource(dart_recording, repeat=3, align_us=1000, block_bytes=8192)
+    got = _drain(src)
+    n = ev.shape[0]
+    span = src._span
+    assert got.shape[0] == 3 * n and span % 1000 == 0 and span > ev["t"].max() - ev["t"][0]
+    for lap in range(3):
+        part = got[lap * n:(lap + 1) * n]
+        assert np.array_equal(part["t"] - lap * span, ev["t"])
+        assert np.array_equal(part[["x", "y", "p"]], ev[["x", "y", "p"]])
+    assert src.counters["truncated_bytes"] == 0
+
+
+def test_background_rate_uniformity_and_burst(dart_recording):
+    ev = read_events(dart_recording / "events.raw")
+    src = BackgroundSource(FileSource(dart_recording), 4.0, Burst(40.0, 10.0, 5.0), seed=2)
+    got = _drain(src, step_us=137)
+    extra = got.shape[0] - ev.shape[0]
+    span = int(ev["t"][-1] - ev["t"][0]) + 1
+    assert abs(extra - (4.0 * (span - 5000) + 40.0 * 5000)) < 5
+    t0 = int(ev["t"][0])
+    in_burst = ((got["t"] >= t0 + 10_000) & (got["t"] < t0 + 15_000)).sum()
+    assert abs(in_burst - 200_000) < 0.01 * 200_000
+    assert np.all(np.diff(got["t"]) >= 0) == np.all(np.diff(ev["t"]) >= 0)
+    def hist(e):
+        return np.bincount(e["x"].astype(np.int64) * 4 // 640, minlength=4)
+    bg = hist(got) - hist(ev)  # the background alone, in four column bands
+    assert bg.min() > 0.98 * bg.max()
+    assert abs((got["p"].sum() - ev["p"].sum()) / extra - 0.5) < 0.01
+
+
+def test_stream_source_reads_a_header_and_any_cut_points(dart_recording, tmp_path):
+    raw = (dart_recording / "events.raw").read_bytes()
+    r, w = os.pipe()
+    proc = subprocess.Popen([sys.executable, "-c",
+                             "import os,sys,time\nd=open(sys.argv[1],'rb').read()\n"
+                             "for i in range(0,len(d),777):\n os.write(1,d[i:i+777])\n",
+                             str(dart_recording / "events.raw")], stdout=w)
+    os.close(w)
+    src = StreamSource(r, read_bytes=1000)
+    got = _drain(src)
+    proc.wait(30)
+    os.close(r)
+    assert src.width == 640 and src.height == 480 and src.format == "evt3"
+    assert np.array_equal(got, read_events(dart_recording / "events.raw"))
+    assert len(raw) > 1000
+
+
+# ---- faults and refusals (the CLI) ------------------------------------------------------------
+
+
+def test_a_model_for_another_profile_is_refused_before_the_loop(dart_recording, dart_model):
+    res = edge_ttc("run", "--source", str(dart_recording), "--profile", "ball", "--model",
+                   str(dart_model), "--quiet")
+    assert res.returncode == 2
+    assert "does not match profile 'ball'" in res.stderr and "Traceback" not in res.stderr
+    assert "steps" not in res.stderr  # the loop never ran
+
+
+def test_a_missing_model_names_the_file(dart_recording):
+    res = edge_ttc("run", "--source", str(dart_recording), "--set",
+                   "model.file=models/nothing-here.onnx", "--quiet")
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert "models/nothing-here.onnx" in res.stderr and "--model" in res.stderr
+
+
+def test_truncated_recording_stops_cleanly_with_a_report(dart_recording, dart_model, tmp_path):
+    raw = (dart_recording / "events.raw").read_bytes()
+    cut = tmp_path / "cut.raw"
+    cut.write_bytes(raw[: len(raw) // 2 + 1])  # half the events, and half a word
+    res = edge_ttc("run", "--source", str(cut), "--model", str(dart_model), "--report",
+                   str(tmp_path / "rep" / "latency.json"), "--alerts",
+                   str(tmp_path / "a.jsonl"), "--quiet", *SETS)
+    assert res.returncode == 0, res.stderr
+    assert "truncated recording (1 byte(s) cut)" in res.stderr
+    rep = json.loads((tmp_path / "rep" / "latency.json").read_text())
+    assert rep["end"] == "end of source" and rep["counters"]["source"]["truncated_bytes"] == 1
+    full = render(read_events(dart_recording / "events.raw"), "dart")[0]
+    assert 0.3 * len(full) < rep["steps"] < 0.8 * len(full)
+    assert (tmp_path / "rep" / "latency.md").is_file()
+
+
+def test_profile_writes_the_report_files_and_keys(dart_recording, dart_model, tmp_path):
+    res = edge_ttc("profile", "--source", str(dart_recording), "--model", str(dart_model),
+                   "--repeat", "2", "--rate-mev-s", "1", "--out", str(tmp_path / "p"),
+                   "--serial", "pty", *SETS)
+    assert res.returncode == 0, res.stderr
+    rep = json.loads((tmp_path / "p" / "latency.json").read_text())
+    for key in ("budget_ms", "end_to_end_ms", "stages", "deadline_misses", "shed_readouts",
+                "steps", "events_per_s", "realtime", "machine"):
+        assert key in rep
+    for stage in ("ingest", "readout", "inference", "smoother", "send"):
+        assert set(rep["stages"][stage]) >= {"p50", "p95", "p99", "max"}
+    assert rep["budget_ms"] == 1.0 and rep["realtime"] is False and rep["steps"] > 100
+    got = rep["serial"]["received"]
+    sent = read_jsonl(tmp_path / "p" / "alerts.jsonl")
+    assert got["ALERT"] == len(sent) > 10 and got["HELLO"] >= 1
+    assert rep["serial"]["receiver_counters"]["seq_lost"] == 0
+    assert (tmp_path / "p" / "latency.md").read_text().startswith("# Latency")
+
+
+@pytest.mark.slow
+def test_event_burst_is_shed_and_recovers(dart_recording, dart_model, tmp_path):
+    """50 Mev/s for 100 ms in a paced replay: the ingest thread falls behind (more events than
+    it can filter in real time), sheds the stale readouts (counted) instead of queueing them,
+    the readouts it does make stay within bounds, and after the burst it catches up."""
+    res = edge_ttc("profile", "--source", str(dart_recording), "--model", str(dart_model),
+                   "--realtime", "--repeat", "16", "--rate-mev-s", "1", "--burst",
+                   "50,150,100", "--serial", "none", "--out", str(tmp_path / "b"))
+    assert res.returncode == 0, res.stderr
+    rep = json.loads((tmp_path / "b" / "latency.json").read_text())
+    rows = _rows_of(tmp_path / "b")
+    t = rows["t_us"] - rows["t_us"][0]
+    burst = (t >= 150_000) & (t < 250_000)
+    assert rows["shed"][burst].sum() > 10 and rep["shed_readouts"] >= rows["shed"].sum()
+    assert rows["lag_ms"][burst].max() > 5.0  # it really fell behind
+    tail = t > t[-1] - 100_000
+    assert np.median(rows["lag_ms"][tail]) < 2.0  # ... and caught up again
+    done = rows["done"]
+    assert np.nanmax(rows["end_to_end_ms"][done]) < 100.0  # what it makes is never stale
+
+
+def _rows_of(folder):
+    """The per-step table the profile command saves next to its report."""
+    with np.load(folder / "steps.npz") as z:
+        return {k: z[k] for k in z.files}
+
+
+def test_empty_background_source_of_an_empty_stream():
+    r, w = os.pipe()
+    os.close(w)
+    src = BackgroundSource(_EmptyStream(r), 5.0)
+    assert src.next_chunk(10**9).shape[0] == 0 and src.at_end
+    os.close(r)
+
+
+class _EmptyStream:
+    width, height, live, t_first_us, events_read, counters = 640, 480, True, None, 0, {}
+
+    def __init__(self, fd):
+        self.fd = fd
+        self.at_end = True
+        self.caught_up = True
+
+    def t_next(self):
+        return None
+
+    def next_chunk(self, upto):
+        return np.zeros(0, EVENT_DTYPE)
+
+
+def test_repo_profiles_name_their_models():
+    for name in ("dart", "ball"):
+        p = load_profile(name)
+        assert p.model.file == f"models/{name}.onnx"
+        assert (REPO / "profiles").samefile(os.path.dirname(p.source))
