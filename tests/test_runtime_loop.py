@@ -72,6 +72,25 @@ def test_predictions_equal_the_offline_path(dart_recording, dart_model):
     assert np.array_equal(post_t, pred["post_theta"][upd])
 
 
+def test_predictions_equal_edge_ttc_evals(dart_recording, dart_model):
+    """The evaluation code itself (``edge-ttc eval``'s scoring of one recording) against the
+    runtime, readout by readout. Eval runs the model's dynamic-batch twin 64 readouts at a
+    time, so its floats may differ in the last bits (export checks the twins agree)."""
+    ev = pytest.importorskip("edge_ttc.train.evaluate", reason="edge-ttc eval not present")
+    profile = load_profile("dart")
+    pred = Loop(profile, ModelRunner(dart_model, profile), FileSource(dart_recording), None,
+                LoopOptions(mode="fast", record_predictions=True)).run().predictions
+    scored = ev.score_recording(dart_recording, profile, ev.OnnxPredictor(dart_model, profile),
+                                profile.smoother)
+    index = {int(t): i for i, t in enumerate(pred["t_us"])}
+    rows = [index[int(t)] for t in scored.t_us]
+    assert len(rows) > 10
+    assert np.allclose(pred["tau"][rows], scored.tau_hat, rtol=0, atol=1e-5)
+    assert np.allclose(pred["p_r"][rows], scored.p_r, rtol=0, atol=1e-5)
+    assert np.allclose(pred["p_theta"][rows], scored.p_theta, rtol=0, atol=1e-5)
+    assert np.array_equal(pred["p_theta"][rows].argmax(1), scored.p_theta.argmax(1))
+
+
 def test_shed_readouts_leave_later_predictions_exact(dart_recording, dart_model):
     """Live input arriving all at once sheds readouts; the ones processed are still exact."""
     profile = load_profile("dart")

@@ -44,7 +44,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="background event seed")
     parser.add_argument("--reference", action="store_true",
                         help="regenerate the reference reports (profiles/reports/, or --out): "
-                             "simulated dart at 1, 5, 20 Mev/s and ball at 20 Mev/s, paced")
+                             "simulated dart at 1, 5, 20 Mev/s and ball at 20 Mev/s, paced "
+                             "(--model may contain {profile}, e.g. models/{profile}.onnx)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -73,7 +74,8 @@ def profile_once(args, profile_spec: str, source_spec: str, rate: float, repeat:
 
     profile = S.load(profile_spec, args.overrides)
     opts = loop_options(args)
-    runner, model_path = S.open_model(profile, args.model)
+    model = args.model.replace("{profile}", profile.name) if args.model else None
+    runner, model_path = S.open_model(profile, model)
     burst = Burst.parse(args.burst) if args.burst else None
     source = open_source(source_spec, profile, geometry=args.geometry, repeat=repeat,
                          rate_mev_s=rate, burst=burst, paced=opts.mode == "paced",

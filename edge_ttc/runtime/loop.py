@@ -248,12 +248,13 @@ class Loop:
         tail_us, budget_ns = self.tail_us, self.budget_ns
         step, k, n_in_last = 0, 0, 0
         acc_src = acc_ing = early_ns = 0
+        early_skip = False
         step_start = clock()  # fast replay: the step's events are "complete" from here on
         while not self._stop:
             if paced:
                 s_now = s0 + int((clock() - wall0) / ns_per_us)
                 upto = s_now if s_now < b else b
-            elif early is not None and not early.active:
+            elif early is not None and not early.active and not early_skip:
                 upto = b - early_us
             else:
                 upto = b
@@ -278,10 +279,14 @@ class Loop:
                 self.end_reason = self.end_reason or "end of source"
                 return
             if upto < b:
-                if early is not None and not early.active and upto >= b - early_us:
-                    te = clock()
-                    early.start(self.slots[k][0])
-                    early_ns = clock() - te
+                if early is not None and not early.active and not early_skip \
+                        and upto >= b - early_us:
+                    if live and src.buffered_until() >= b:
+                        early_skip = True  # b's events are all in already: nothing to win
+                    else:
+                        te = clock()
+                        early.start(self.slots[k][0])
+                        early_ns = clock() - te
                     continue
                 if paced:
                     nxt = min(b, s_now + slice_us)
@@ -306,6 +311,7 @@ class Loop:
                                cur[K.N_IN] - n_in_last)
             n_in_last = cur[K.N_IN]
             acc_src = acc_ing = early_ns = 0
+            early_skip = False
             step_start = clock()
             step += 1
             b += P
