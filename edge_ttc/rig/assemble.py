@@ -65,6 +65,8 @@ class AssembleOptions:
     postroll_us: float = 1000.0  # events kept after the impact
     keep_sync_events: bool = False  # keep the sync LED's events
     sync_led_window_us: float = 150000.0  # after its last onset the LED may still switch off
+    allow_unseen_object: bool = False  # write a recording whose object no event shows
+    min_event_support: float = 0.5  # share of the flight's 1 ms windows with object events
 
 
 @dataclass(frozen=True)
@@ -184,11 +186,17 @@ def _impact(t_us: np.ndarray, pos: np.ndarray) -> dict:
             "velocity_mps": [float(a) for a in v], "speed_mps": float(np.linalg.norm(v))}
 
 
-def first_object_events(events: np.ndarray, traj: CameraTrajectory, calib: Calibration,
-                        obj: ObjectSpec, window_us: int = 1000, margin_px: float = 3.0,
-                        min_events: int = 4) -> int | None:
-    """The object's first events: the first 1 ms window with ``min_events`` events inside its
-    projected silhouette (plus a margin) and well above the background there."""
+def object_event_support(events: np.ndarray, traj: CameraTrajectory, calib: Calibration,
+                         obj: ObjectSpec, window_us: int = 1000, margin_px: float = 3.0,
+                         min_events: int = 4) -> tuple[int | None, float]:
+    """The object's first events, and how well the events follow its projected track.
+
+    A 1 ms window *supports* the track when its events inside the projected silhouette (plus a
+    margin) number at least ``min_events`` and five times what the background would put there.
+    The first supporting window gives the first events; the support is the share of supporting
+    windows from there to the impact. A mocap track that is not this recording's object (or a
+    wrong calibration) has events only by chance along it.
+    """
     from edge_ttc.sim.camera import Camera
 
     c = calib.camera_dict()
@@ -197,22 +205,28 @@ def first_object_events(events: np.ndarray, traj: CameraTrajectory, calib: Calib
     t = events["t"]
     radius = 0.5 * obj.diameter_m + 0.5 * obj.length_m
     area_rate = events.size / max(float(t[-1] - t[0]), 1.0) / (cam.width * cam.height)
-    for t0 in np.arange(traj.t_us[0], traj.t_us[-1], window_us):
+    t_first, hits, windows = None, 0, 0
+    t_stop = traj.impact["t_us"] - 2 * window_us
+    for t0 in np.arange(traj.t_us[0], t_stop, window_us):
         p = np.stack([np.interp(t0 + window_us / 2, traj.t_us, traj.pos[:, k]) for k in range(3)])
-        if p[2] <= radius:
+        if p[2] <= 2 * radius:
             break
         box = cam.sphere_extent(p, radius)
-        u0, v0 = box[0] - margin_px, box[1] - margin_px
-        u1, v1 = box[2] + margin_px, box[3] + margin_px
-        if u1 < 0 or v1 < 0 or u0 >= cam.width or v0 >= cam.height:
+        u0, v0 = max(box[0] - margin_px, 0), max(box[1] - margin_px, 0)
+        u1, v1 = min(box[2] + margin_px, cam.width - 1), min(box[3] + margin_px, cam.height - 1)
+        if u1 <= u0 or v1 <= v0:
             continue
         lo, hi = np.searchsorted(t, [t0, t0 + window_us])
         w = events[lo:hi]
         inside = (w["x"] >= u0) & (w["x"] <= u1) & (w["y"] >= v0) & (w["y"] <= v1)
-        expected = area_rate * window_us * (u1 - u0) * (v1 - v0)
-        if inside.sum() >= max(min_events, 5 * expected):
-            return int(w["t"][inside].min())
-    return None
+        expected = area_rate * window_us * (u1 - u0 + 1) * (v1 - v0 + 1)
+        hit = inside.sum() >= max(min_events, 5 * expected)
+        if t_first is None and hit:
+            t_first = int(w["t"][inside].min())
+        if t_first is not None:
+            windows += 1
+            hits += int(hit)
+    return t_first, (hits / windows if windows else 0.0)
 
 
 def _sync_led_mask(events: np.ndarray, sync: ClockSync, opts: AssembleOptions) -> np.ndarray:
@@ -256,11 +270,17 @@ def assemble(events: np.ndarray, width: int, height: int, data: MocapData, marke
         raise RigError(f"the flight (DVS {traj.t_us[0]}-{imp['t_us']:.0f} µs after sync) lies "
                        f"outside the events ({ev['t'][0]}-{ev['t'][-1]} µs): wrong pairing of "
                        "event and mocap files?")
-    t_first = first_object_events(ev, traj, calib, obj)
-    if t_first is None:
-        warnings.warn("no events found at the object's projected position: no training "
-                      "examples will come from this recording (check the calibration)",
-                      RigWarning, stacklevel=2)
+    t_first, support = object_event_support(ev, traj, calib, obj)
+    if t_first is None or support < opts.min_event_support:
+        found = ("no events at the object's projected position along its whole track"
+                 if t_first is None else f"the events follow the object's projected track in "
+                 f"only {100 * support:.0f} % of its 1 ms windows")
+        msg = (f"{found}: wrong calibration, or the events and the mocap are not of the same "
+               "shot?")
+        if not opts.allow_unseen_object:
+            raise RigError(msg + " (--allow-unseen-object writes it anyway)")
+        warnings.warn(msg + " No training examples will come from it.", RigWarning,
+                      stacklevel=2)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     write_events(out / "events.raw", ev, width, height, format="evt3")
@@ -269,6 +289,7 @@ def assemble(events: np.ndarray, width: int, height: int, data: MocapData, marke
                comments="", fmt=["%d", "%.9f", "%.9f", "%.9f"])
     meta = _metadata(ev, traj, calib, sync, obj, opts, t_first, int((~keep).sum()),
                      sources or {})
+    meta["rig"]["event_support"] = support
     (out / "recording.json").write_text(json.dumps(meta, indent=2) + "\n")
     return meta
 

@@ -390,15 +390,24 @@ def calibrate(events: np.ndarray, width: int, height: int, data: MocapData, boar
         v.cam_from_board = Rigid.from_rvec(r, t)
         v.rms_px = float(e)
     _resolve_flips(views, board, K, dist)
-    cam_from_mocap, chain = _solve_extrinsics(views, board, K, dist)
+    first, per_view = _solve_extrinsics(views, board, K, dist)
+    K2, dist2, cam_from_mocap, joint = _joint_refine(views, board, K, dist, first, model)
+    chain = _chain(views, board, K2, dist2, cam_from_mocap)
     std = np.ravel(std_in)
     report = {
         "reprojection": {"intrinsic_rms_px": float(rms), "mocap_chain_rms_px": chain["rms_px"],
                          "per_view_rms_px": [v.rms_px for v in views],
                          "mocap_chain_per_view_rms_px": chain["per_view_rms_px"]},
-        "intrinsics_sigma": {"fx": float(std[0]), "fy": float(std[1]), "cx": float(std[2]),
-                             "cy": float(std[3]), "k1": float(std[4]), "k2": float(std[5])},
-        "extrinsics_sigma": chain["sigma"],
+        "intrinsics_sigma": joint["intrinsics_sigma"],
+        "extrinsics_sigma": _extrinsics_sigma(views, board, K2, dist2, cam_from_mocap,
+                                              per_view, model),
+        "board_only": {"K": np.asarray(K).tolist(), "dist": dist.tolist(),
+                       "intrinsics_sigma": {"fx": float(std[0]), "fy": float(std[1]),
+                                            "cx": float(std[2]), "cy": float(std[3]),
+                                            "k1": float(std[4]), "k2": float(std[5])},
+                       "cam_from_mocap": first.to_dict(),
+                       "note": "the board-frame calibration (board poses free) that seeds the "
+                               "joint solve with the mocap's board poses"},
         "views": [{"mocap_s": [v.hold.t0_s, v.hold.t1_s], "dvs_us": list(v.dvs_us),
                    "leds": int(v.image_points.shape[0]), "rms_px": v.rms_px,
                    "board_markers_fit_mm": v.hold.marker_rms_m * 1e3,
@@ -408,8 +417,7 @@ def calibrate(events: np.ndarray, width: int, height: int, data: MocapData, boar
         "sync": sync.to_dict(),
         "sources": sources or {},
     }
-    return Calibration(width, height, np.asarray(K, np.float64), dist, model, cam_from_mocap,
-                       report)
+    return Calibration(width, height, K2, dist2, model, cam_from_mocap, report)
 
 
 def _pose(cv2, obj, img, K, dist) -> Rigid:
@@ -446,45 +454,98 @@ def _resolve_flips(views: list[View], board: Board, K, dist) -> None:
             v.flipped = True
 
 
-def _solve_extrinsics(views: list[View], board: Board, K, dist) -> tuple[Rigid, dict]:
-    """One PnP over every LED of every view, in mocap coordinates; spread over views and the
-    formal covariance give the uncertainty."""
+def _mocap_points(views: list[View], board: Board) -> tuple[np.ndarray, np.ndarray]:
+    obj = np.concatenate([v.hold.mocap_from_board.apply(board.led_points()) for v in views])
+    return obj, np.concatenate([v.image_points for v in views])
+
+
+def _solve_extrinsics(views: list[View], board: Board, K, dist) -> tuple[Rigid, list[Rigid]]:
+    """One PnP over every LED of every view in mocap coordinates (intrinsics held), and the
+    per-view estimates camera-from-board ∘ board-from-mocap it starts from."""
     cv2 = _cv2()
     per_view = [v.cam_from_board.compose(v.hold.mocap_from_board.inverse()) for v in views]
     guess = mean_rigid(per_view)
-    obj = np.concatenate([v.hold.mocap_from_board.apply(board.led_points()) for v in views])
-    img = np.concatenate([v.image_points for v in views])
+    obj, img = _mocap_points(views, board)
     ok, r, t = cv2.solvePnP(obj, img, K, dist, guess.rvec().reshape(3, 1),
                             guess.t.reshape(3, 1), True, cv2.SOLVEPNP_ITERATIVE)
     if not ok:
         raise CalibrationError("solvePnP over all board views failed")
     r, t = cv2.solvePnPRefineLM(obj, img, K, dist, r, t)
-    est = Rigid.from_rvec(r, t)
-    proj, jac = cv2.projectPoints(obj, r, t, K, dist)
+    return Rigid.from_rvec(r, t), per_view
+
+
+def _joint_refine(views: list[View], board: Board, K, dist, first: Rigid, model: str):
+    """Intrinsics and camera-from-mocap together, from all LEDs at the poses the mocap
+    measured: one non-planar view spanning every hold's depth. Per-view board poses are free
+    in the board-only solve, which leaves the focal length and the depth trading off; the
+    mocap pins the depth."""
+    cv2 = _cv2()
+    obj, img = _mocap_points(views, board)
+    flags = _flags(model) | cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_USE_EXTRINSIC_GUESS
+    rv, tv = first.rvec().reshape(3, 1), first.t.reshape(3, 1)
+    try:
+        rms, K2, d2, rvs, tvs, std_in, std_ex, _ = cv2.calibrateCameraExtended(
+            [obj.astype(np.float32).reshape(-1, 1, 3)], [img.astype(np.float32).reshape(-1, 1, 2)],
+            (int(2 * K[0, 2] + 1), int(2 * K[1, 2] + 1)), np.array(K, np.float64).copy(),
+            np.array(dist, np.float64).copy(), [rv], [tv], flags=flags)
+    except cv2.error as exc:
+        raise CalibrationError(f"joint intrinsics/extrinsics solve failed: {exc}") from None
+    d2 = np.asarray(d2, np.float64).ravel()[:5]
+    d2 = np.concatenate([d2, np.zeros(5 - d2.size)])
+    si, se = np.ravel(std_in), np.ravel(std_ex)
+    joint = {"rms_px": float(rms),
+             "intrinsics_sigma": {"fx": float(si[0]), "fy": float(si[1]), "cx": float(si[2]),
+                                  "cy": float(si[3]), "k1": float(si[4]), "k2": float(si[5])},
+             "rvec_sigma_rad": se[:3].tolist(), "tvec_sigma_m": se[3:6].tolist()}
+    return np.asarray(K2, np.float64), d2, Rigid.from_rvec(rvs[0], tvs[0]), joint
+
+
+def _chain(views: list[View], board: Board, K, dist, cam_from_mocap: Rigid) -> dict:
+    """Reprojection of every LED through the mocap's board pose and the calibration."""
+    cv2 = _cv2()
+    obj, img = _mocap_points(views, board)
+    proj, _ = cv2.projectPoints(obj, cam_from_mocap.rvec(), cam_from_mocap.t, K, dist)
     res = proj.reshape(-1, 2) - img
-    n_led = board.n_leds
-    per_view_rms = [float(np.sqrt(np.mean(np.sum(res[i * n_led:(i + 1) * n_led] ** 2, axis=1))))
-                    for i in range(len(views))]
-    rms = float(np.sqrt(np.mean(np.sum(res ** 2, axis=1))))
-    J = jac[:, :6]
-    sigma2 = float(np.sum(res ** 2)) / max(res.size - 6, 1)
-    cov = sigma2 * np.linalg.inv(J.T @ J)
-    # The camera's position in the mocap frame is -R^T t: its covariance through the Jacobian
-    # of that map is dominated by the translation and the rotation times the distance.
-    c_mocap = [v.inverse().t for v in per_view]
-    spread_t = float(np.sqrt(np.mean(np.sum((np.array(c_mocap) - est.inverse().t) ** 2, axis=1))))
+    n = board.n_leds
+    per_view = [float(np.sqrt(np.mean(np.sum(res[i * n:(i + 1) * n] ** 2, axis=1))))
+                for i in range(len(views))]
+    return {"rms_px": float(np.sqrt(np.mean(np.sum(res ** 2, axis=1)))),
+            "per_view_rms_px": per_view}
+
+
+def _extrinsics_sigma(views: list[View], board: Board, K, dist, est: Rigid,
+                      per_view: list[Rigid], model: str) -> dict:
+    """1-σ of the camera's position in the mocap frame (−Rᵀt) and of its rotation, from the
+    joint solve's covariance (pose and intrinsics together, the residual's variance)."""
+    cv2 = _cv2()
+    obj, img = _mocap_points(views, board)
+    proj, jac = cv2.projectPoints(obj, est.rvec(), est.t, K, dist)
+    res = proj.reshape(-1, 2) - img
+    n_dist = {"radial2": 2, "radial3": 5, "full": 5}[model]
+    cols = list(range(10)) + [10 + i for i in range(n_dist)
+                              if model != "radial3" or i in (0, 1, 4)]
+    J = jac[:, cols]
+    var = float(np.sum(res ** 2)) / max(res.size - J.shape[1], 1)
+    cov = var * np.linalg.pinv(J.T @ J)[:6, :6]
+    # the camera position's Jacobian with respect to (rvec, tvec), numerically
+    r0, t0 = est.rvec(), est.t
+    G = np.zeros((3, 6))
+    for i in range(6):
+        d = np.zeros(6)
+        d[i] = 1e-7
+        c1 = Rigid.from_rvec(r0 + d[:3], t0 + d[3:]).inverse().t
+        c0 = Rigid.from_rvec(r0 - d[:3], t0 - d[3:]).inverse().t
+        G[:, i] = (c1 - c0) / 2e-7
+    pos = math.sqrt(float(np.trace(G @ cov @ G.T)))
+    rot = math.degrees(math.sqrt(float(np.trace(cov[:3, :3]))))
+    c = [v.inverse().t for v in per_view]
+    spread_t = float(np.sqrt(np.mean(np.sum((np.array(c) - est.inverse().t) ** 2, axis=1))))
     spread_r = float(np.sqrt(np.mean([rotation_angle_deg(v.R, est.R) ** 2 for v in per_view])))
-    n = len(views)
-    formal_r = math.degrees(math.sqrt(np.trace(cov[:3, :3])))
-    dist_m = float(np.linalg.norm(est.t))
-    formal_t = math.sqrt(np.trace(cov[3:, 3:])) + math.radians(formal_r) * dist_m
-    sigma = {"camera_position_mm": 1e3 * max(spread_t / math.sqrt(n), formal_t),
-             "rotation_deg": max(spread_r / math.sqrt(n), formal_r),
-             "per_view_spread_position_mm": 1e3 * spread_t,
-             "per_view_spread_rotation_deg": spread_r,
-             "formal_position_mm": 1e3 * formal_t, "formal_rotation_deg": formal_r,
-             "views": n}
-    return est, {"rms_px": rms, "per_view_rms_px": per_view_rms, "sigma": sigma}
+    return {"camera_position_mm": 1e3 * pos, "rotation_deg": rot,
+            "per_view_spread_position_mm": 1e3 * spread_t,
+            "per_view_spread_rotation_deg": spread_r, "views": len(per_view),
+            "note": "1-sigma of the joint solve (pose with intrinsics); per-view spreads are of "
+                    "the board-only per-view estimates (with its focal/depth trade-off)"}
 
 
 def file_sha256(path: str | os.PathLike) -> str:

@@ -31,6 +31,9 @@ def _options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--keep-sync-events", action="store_true",
                    help="keep the sync LED's events (default: its pixels are blanked while "
                         "it blinks)")
+    p.add_argument("--allow-unseen-object", action="store_true",
+                   help="write the recording even when no events show the object where the "
+                        "mocap puts it (default: an error, it means a mix-up)")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -72,7 +75,8 @@ def _opts(args):
 
     return AssembleOptions(rate_hz=args.rate_hz, max_gap_s=args.max_gap_ms * 1e-3,
                            max_extrapolate_s=args.max_extrapolate_ms * 1e-3,
-                           keep_sync_events=args.keep_sync_events)
+                           keep_sync_events=args.keep_sync_events,
+                           allow_unseen_object=args.allow_unseen_object)
 
 
 def _assemble(args) -> int:
