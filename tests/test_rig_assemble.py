@@ -137,6 +137,7 @@ def _assemble_api(sess, rec_dir, shot, mocap_path, events=None):
                     mocap_path.parent / "out")
 
 
+@pytest.mark.filterwarnings("ignore::edge_ttc.rig.errors.RigWarning")
 def test_bad_input_is_refused_with_what_is_missing(tmp_path):
     sess = session()
     rec_dir, _ = assembled()
@@ -214,3 +215,43 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "no marker 'Dart'; the file has: Ball:Ball, Sync:IR" in err
     assert "Traceback" not in err
+
+
+@pytest.mark.filterwarnings("ignore::edge_ttc.rig.errors.RigWarning")
+def test_optitrack_export_synced_by_marker_visibility(tmp_path):
+    """The same shot exported the OptiTrack way (markers only, metres): the IR LED's marker
+    visibility syncs it, less precisely, and the uncertainty says so."""
+    from edge_ttc.rig.mocap import read_mocap, write_optitrack
+
+    sess = session()
+    rec_dir, _ = assembled()
+    shot = truth(sess)["shots"][0]
+    vicon = read_mocap(sess / shot["mocap"], "vicon")
+    opti = write_optitrack(tmp_path / "take.csv", vicon, unit="Meters")
+    assert main(["recording", "assemble", "--events", str(sess / shot["events"]), "--mocap",
+                 str(opti), "--format", "optitrack", "--marker", "Ball:Ball",
+                 "--sync-marker", "Sync:IR", "--calibration", str(rec_dir / "calibration.json"),
+                 "--object", "ball", "--diameter-m", "0.025", "--out", str(tmp_path / "set"),
+                 "--name", shot["name"]]) == 0
+    sim, asm = load_truth(sess / shot["truth"]), load_truth(tmp_path / "set" / shot["name"])
+    analog = load_truth(rec_dir / shot["name"])
+    unc, unc_analog = asm.meta["label_uncertainty"], analog.meta["label_uncertainty"]
+    assert unc["tau_sync_us"] > unc_analog["tau_sync_us"]
+    assert abs(asm.impact.t_us - sim.impact.t_us) <= 3 * unc["tau_us"]
+
+
+@pytest.mark.slow
+def test_dart_session_labels_match_the_simulator():
+    """Darts: 16-23 m/s, 13-23 mocap frames per flight at 500 Hz."""
+    sess = session("dart", 2, 5)
+    rec_dir, report = assembled("dart", 2, 5)
+    assert not report["failed"]
+    for shot in truth(sess)["shots"]:
+        _, asm, a, b = _compare(sess, rec_dir, shot)
+        unc = asm.meta["label_uncertainty"]
+        assert 1e6 * np.abs(a["tau_s"] - b["tau_s"]).max() <= max(3 * unc["tau_us"], 50.0)
+        np.testing.assert_array_equal(a["r_bin"], b["r_bin"])
+        np.testing.assert_array_equal(a["theta_bin"], b["theta_bin"])
+        # the simulator stops drawing a dart 5 cm from the lens and the mocap sees it from its
+        # first frame after the muzzle: a readout or two differ in visibility at the ends
+        assert np.mean(a["in_view"] == b["in_view"]) >= 0.85

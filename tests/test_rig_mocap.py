@@ -215,3 +215,18 @@ def test_loess_is_exact_on_a_ballistic_arc_and_smooths_noise():
     err = loess(t, noisy, tq, 0.008) - exact
     assert np.sqrt(np.mean(err ** 2)) < 0.75 * 3e-4
     assert np.isnan(loess(t, arc, np.array([0.5]), 0.008)).all()  # never extrapolates
+
+
+def test_mocap_info_lists_markers_channels_and_gaps(tmp_path, capsys):
+    import json
+
+    from edge_ttc.cli import main
+
+    p = tmp_path / "trial.csv"
+    p.write_bytes(VICON.encode())
+    assert main(["mocap", "info", "--csv", str(p), "--format", "vicon"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["rate_hz"] == 100 and info["frames"] == 3
+    assert info["markers"]["Ball:Ball"] == {"unit_in_file": "mm", "seen_fraction": 2 / 3,
+                                            "frames_seen": 2}
+    assert set(info["analog"]) == {"Sync Box - Voltage/IR", "Sync Box - Voltage/Spare"}
