@@ -55,7 +55,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     _options(asm)
     ses = sub.add_parser("assemble-session",
                          help="calibrate from a session's board recording, assemble its shots")
-    ses.add_argument("session", help="session manifest JSON (see edge_ttc/rig/README or "
+    ses.add_argument("session", help="session manifest JSON (see edge_ttc/rig/README.md, or "
                                      "`simulate-session`'s session.json)")
     ses.add_argument("--out", required=True, help="the set folder to write")
     ses.add_argument("--model", choices=("radial2", "radial3", "full"), default="radial2")
