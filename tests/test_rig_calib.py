@@ -106,3 +106,38 @@ def test_a_wrong_board_file_is_refused_not_used(calibrated, tmp_path):
                  str(wrong.save(tmp_path / "wrong.json")), "--sync", str(out / "sync.json"),
                  "-o", str(tmp_path / "cal.json")])
     assert code == 2 and not (tmp_path / "cal.json").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::edge_ttc.rig.errors.RigWarning")
+def test_calibration_holds_over_seeds_and_both_rigs(tmp_path):
+    """More simulated board recordings (other cameras poses, clocks, sensors; the dart rig's
+    horizontal camera): every one within the bounds. EDGE_TTC_SLOW_SCALE sets how many."""
+    import os
+
+    from edge_ttc.events import read_events
+    from edge_ttc.rig.calib import calibrate
+    from edge_ttc.rig.mocap import read_mocap
+    from edge_ttc.rig.simrig import simulate_calibration
+    from edge_ttc.rig.sync import synchronise
+
+    n = max(1, round(2 * float(os.environ.get("EDGE_TTC_SLOW_SCALE", "1"))))
+    for k in range(n):
+        rc = RigSimConfig(object=("ball", "dart")[k % 2], seed=100 + k, poses=6, hold_s=1.0,
+                          move_s=0.3, fx=520.0 + 15 * k, fy=521.0 + 15 * k, k1=-0.05 - 0.05 * k)
+        out = tmp_path / f"cal{k}"
+        t = simulate_calibration(rc, out, Board())
+        ev = read_events(out / "events.raw")
+        data = read_mocap(out / "mocap.csv", "vicon")
+        sync = synchronise(ev, 640, 480, data, channel="IR")
+        cal = calibrate(ev, 640, 480, data, Board(), sync, exclude=tuple(sync.roi))
+        clock = Clock(t["clock"]["a_us"], t["clock"]["b"])
+        truth_pose = Rigid.from_dict(t["mocap_from_cam"])
+        f_err = max(abs(cal.K[0, 0] / rc.fx - 1), abs(cal.K[1, 1] / rc.fy - 1))
+        pos_mm = 1e3 * float(np.linalg.norm(cal.mocap_from_cam.t - truth_pose.t))
+        rot = rotation_angle_deg(cal.mocap_from_cam.R, truth_pose.R)
+        dt = float(sync.to_dvs_us(sync.t_ref_s) - clock.dvs_us(sync.t_ref_s))
+        print(f"seed {rc.seed} ({rc.object}): clock {dt:.1f} µs, focal {100 * f_err:.3f} %, "
+              f"position {pos_mm:.2f} mm, rotation {rot:.3f}°, reprojection "
+              f"{cal.report['reprojection']['mocap_chain_rms_px']:.3f} px")
+        assert abs(dt) <= 50 and f_err <= 0.01 and pos_mm <= 2 and rot <= 0.5
