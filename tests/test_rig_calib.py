@@ -65,7 +65,16 @@ def test_clock_offset_within_50us(calibrated):
     err = sync["offset_us"] - float(clock.dvs_us(t))
     print(f"clock offset error {err:.1f} µs (1-sigma {sync['sigma_offset_us']:.1f} µs)")
     assert abs(err) <= 50.0
-    assert sync["n_matched"] == len(RigSimConfig().sync_intervals_ms) + 1
+    # two blink trains, at the start and the end: the drift is fitted over the recording
+    assert sync["n_matched"] == 2 * (len(RigSimConfig().sync_intervals_ms) + 1)
+    true_drift = truth(sess)["truth"]["calibration"]["clock"]["drift_ppm"]
+    print(f"drift {sync['drift_ppm']:.2f} ppm (1-sigma {sync['sigma_drift_ppm']:.2f}), "
+          f"true {true_drift:.2f} ppm")
+    assert sync["drift_fitted"] and abs(sync["drift_ppm"] - true_drift) <= 4 * sync[
+        "sigma_drift_ppm"] + 0.5
+    for t_s in (sync["t_ref_s"] - 4, sync["t_ref_s"] + 4):  # across the whole recording
+        assert abs(sync["offset_us"] + (1 + sync["drift_ppm"] * 1e-6) * (t_s - sync["t_ref_s"])
+                   * 1e6 - float(clock.dvs_us(t_s))) <= 50.0
 
 
 def test_intrinsics_extrinsics_and_reprojection_error(calibrated):

@@ -128,7 +128,9 @@ def _parse_overrides(items: list[str]):
             raise RigError(f"--set {item!r}: unknown key; known: {', '.join(hints)}")
         kind = hints[key]
         try:
-            if kind is int:
+            if kind is bool:
+                values[key] = text.strip().lower() in ("1", "true", "yes", "on")
+            elif kind is int:
                 values[key] = int(text)
             elif kind is float:
                 values[key] = float(text)

@@ -60,10 +60,12 @@ class RigSimConfig:
     lead_max_s: float = 0.4  # ... drawn per recording
     drift_max_ppm: float = 40.0
     flight_gaps: int = 2  # short occlusions (1-3 frames) of the object marker per shot
-    # the sync box: irregular intervals make the pairing of blinks unambiguous
+    # the sync box: irregular intervals make the pairing of blinks unambiguous; each is 10 µs
+    # past a whole number of analog samples, so the ten edges fall at ten different phases of
+    # the 100 µs sampling and its quantisation averages out instead of adding up
     sync_start_ms: float = 30.0
-    sync_intervals_ms: tuple[float, ...] = (40.0, 60.0, 45.0, 70.0, 50.0, 65.0, 40.0, 55.0,
-                                            75.0)
+    sync_intervals_ms: tuple[float, ...] = (40.01, 60.01, 45.01, 70.01, 50.01, 65.01, 40.01,
+                                            55.01, 75.01)
     sync_on_ms: float = 25.0
     sync_led_px: tuple[float, float] = (24.0, 24.0)
     sync_led_depth_m: float = 0.5
@@ -83,6 +85,7 @@ class RigSimConfig:
     distance_min_m: float = 0.45
     distance_max_m: float = 0.75
     tilt_max_deg: float = 35.0
+    calib_sync_at_end: bool = True  # the board recording's sync box blinks at its end too
     # the shots
     preroll_us: float = 700000.0
 
@@ -405,6 +408,14 @@ def simulate_calibration(rc: RigSimConfig, out: Path, board: Board) -> dict:
             target = bases[k + 1] + (leds[k + 1] if on_next else 0.0)
             region = _region(masks[k] | masks[k + 1], 3, cam)
             sim.change(h1, nxt, target, region, 24)
+    if rc.calib_sync_at_end:
+        # a second blink train after the last hold: the blinks then span the recording, so the
+        # clock drift can be fitted
+        shift = timeline.end_us + 50e3 - schedule[0][0]
+        end_train = [(a + shift, b + shift) for a, b in schedule]
+        add_sync_blinks(sim, rc, cam, end_train)
+        schedule = schedule + end_train
+        timeline = Timeline(timeline.holds_us, end_train[-1][1] + 50e3)
     events = sim.events(rng, timeline.end_us, rc.lux)
     out.mkdir(parents=True, exist_ok=True)
     write_events(out / "events.raw", events, cam.width, cam.height)
