@@ -1,0 +1,39 @@
+"""`edge-ttc eval`: score a model on recordings with the paper's metrics, tables and plots.
+
+    edge-ttc eval --model dart.pt --recordings test/ --profile dart --report eval.json --plots figs/
+"""
+
+from __future__ import annotations
+
+import argparse
+
+HELP = "score a model (checkpoint or ONNX) on recordings: paper metrics, smoother, baseline"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--model", help="checkpoint (.pt) or ONNX model (default: the profile's "
+                                        "bundled model)")
+    parser.add_argument("--recordings", required=True,
+                        help="a recording folder or a folder of them")
+    parser.add_argument("--profile", help="profile name or TOML (default: the model's own)")
+    parser.add_argument("--report", required=True, help="JSON report to write")
+    parser.add_argument("--plots", help="folder for the figures (PNG)")
+    parser.add_argument("--batch", type=int, default=64, help="readouts per model call")
+    parser.add_argument("--quiet", action="store_true", help="do not print the tables")
+
+
+def run(args) -> int:
+    import sys
+
+    from edge_ttc.errors import ConfigError
+    from edge_ttc.train.evaluate import evaluate, format_tables, write_report
+
+    if args.batch < 1:
+        raise ConfigError(f"--batch must be >= 1, got {args.batch}")
+    report = evaluate(args.model, args.recordings, args.profile, plots=args.plots,
+                      batch=args.batch)
+    write_report(report, args.report)
+    if not args.quiet:
+        print(format_tables(report))
+    print(f"eval: wrote {args.report}", file=sys.stderr)
+    return 0

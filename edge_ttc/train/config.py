@@ -1,0 +1,203 @@
+"""Training configuration: one frozen dataclass, named presets, typed ``KEY=VALUE`` overrides.
+
+Presets (``PRESETS``): ``dart`` and ``ball`` are the default models, sized to train on a 2-core
+CPU in at most 45 minutes each (``max_minutes`` stops a slow machine there, after the epoch that
+crosses it, and the log says so); ``quick`` is the CI configuration (a smaller network, seconds
+per epoch). The profile name picks the preset unless ``--preset``/``--quick`` say otherwise.
+
+No torch here: the CLI parses and validates a configuration before anything heavy is imported.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+from edge_ttc.errors import ConfigError
+
+SELECT = ("score", "loss")
+SYMMETRIES = ("none", "flip_x", "d4")
+TAU_LOSSES = ("mse", "mse_rel")
+
+
+@dataclass(frozen=True)
+class ModelOverrides:
+    """The parts of ``ModelConfig`` a preset may set; channels and size come from the profile."""
+
+    stem_channels: int = 12
+    widths: tuple[int, int, int, int, int] = (16, 24, 32, 48, 48)
+    head_channels: int = 32
+    hidden: int = 64
+    tau_scale_s: float = 0.05
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 20
+    batch_size: int = 160  # global batch: with DDP each of W processes takes batch_size / W
+    lr: float = 1e-4  # Adam
+    lr_final_fraction: float = 1.0  # cosine decay to lr × this over the epochs; 1.0 = constant
+    weight_decay: float = 0.0
+    # loss = w_tau · MSE(τ / tau_unit) + w_r · CE(R) + w_theta · CE(θ). τ is measured in units of
+    # the model's tau_scale_s so the three terms start at comparable sizes; "mse_rel" divides the
+    # error by max(τ, tau_floor_s) instead (an option; the paper's loss is "mse").
+    w_tau: float = 1.0
+    w_r: float = 1.0
+    w_theta: float = 1.0
+    tau_loss: str = "mse"
+    tau_floor_s: float = 0.005
+    # Exact mirror/rotation symmetries of the readout applied per example at training time
+    # (train.symmetry): "d4" (all 8), "flip_x" (the one that keeps a dart's gravity), "none".
+    symmetry: str = "none"
+    val_fraction: float = 0.15  # of the training recordings (by recording), for model selection
+    select: str = "score"  # best epoch by: "score" (the three validation errors) or "loss"
+    seed: int = 0
+    threads: int = 0  # torch intra-op threads per process; 0 = cores / processes
+    workers: int = 1  # DataLoader worker processes that decompress shards ahead of the step
+    max_minutes: float = 0.0  # stop after the epoch that crosses this wall time; 0 = no limit
+    model: ModelOverrides = field(default_factory=ModelOverrides)
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.epochs >= 1, "epochs must be >= 1"),
+            (self.batch_size >= 1, "batch_size must be >= 1"),
+            (self.lr > 0, "lr must be > 0"),
+            (0 < self.lr_final_fraction <= 1, "lr_final_fraction must be in (0, 1]"),
+            (min(self.w_tau, self.w_r, self.w_theta) >= 0, "loss weights must be >= 0"),
+            (0 < self.val_fraction < 1, "val_fraction must be in (0, 1)"),
+            (self.select in SELECT, f"select must be one of {list(SELECT)}"),
+            (self.symmetry in SYMMETRIES, f"symmetry must be one of {list(SYMMETRIES)}"),
+            (self.tau_loss in TAU_LOSSES, f"tau_loss must be one of {list(TAU_LOSSES)}"),
+            (self.tau_floor_s > 0, "tau_floor_s must be > 0"),
+            (self.threads >= 0 and self.workers >= 0, "threads and workers must be >= 0"),
+            (self.max_minutes >= 0, "max_minutes must be >= 0"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ConfigError(f"train config: {message}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return _plain(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any], where: str = "train config") -> TrainConfig:
+        return _build(cls, d, where)
+
+
+PRESETS: dict[str, TrainConfig] = {
+    # ~5 800 training examples (the dataset issue's dart reference), 1 ms readouts.
+    "dart": TrainConfig(epochs=12, lr=1e-4, max_minutes=45.0),
+    # ~18 000 examples at 3 ms readouts; τ reaches 0.35 s, hence the larger τ unit.
+    "ball": TrainConfig(epochs=5, lr=1e-4, max_minutes=45.0,
+                        model=ModelOverrides(tau_scale_s=0.2)),
+    # CI: a narrow network and a small batch so a few hundred examples train in seconds.
+    "quick": TrainConfig(epochs=4, batch_size=32, lr=1e-3, val_fraction=0.25, workers=0,
+                         max_minutes=1.5,
+                         model=ModelOverrides(stem_channels=8, widths=(8, 8, 16, 16, 16),
+                                              head_channels=8, hidden=32)),
+}
+
+
+def preset(name: str) -> TrainConfig:
+    if name not in PRESETS:
+        raise ConfigError(f"no training preset {name!r}; known: {sorted(PRESETS)}")
+    return PRESETS[name]
+
+
+def default_preset(profile_name: str) -> str:
+    return profile_name if profile_name in PRESETS else "dart"
+
+
+def apply_overrides(cfg: TrainConfig, items: list[str]) -> TrainConfig:
+    """``["lr=3e-4", "model.hidden=96"]`` -> a new config; unknown keys and bad types raise."""
+    d = cfg.to_dict()
+    for text in items:
+        key, sep, raw = text.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"train override {text!r} is not KEY=VALUE")
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        target, parts = d, key.strip().split(".")
+        for p in parts[:-1]:
+            if not isinstance(target.get(p), dict):
+                raise ConfigError(f"train override {key!r}: {p!r} is not a section")
+            target = target[p]
+        if parts[-1] not in target:
+            raise ConfigError(f"train override: unknown key {key!r} (known: {known_keys()})")
+        target[parts[-1]] = value
+    return TrainConfig.from_dict(d, "train overrides")
+
+
+def known_keys() -> list[str]:
+    keys = []
+    for f in dataclasses.fields(TrainConfig):
+        if f.name == "model":
+            keys += [f"model.{m.name}" for m in dataclasses.fields(ModelOverrides)]
+        else:
+            keys.append(f.name)
+    return keys
+
+
+def load_config_file(path: str) -> dict[str, Any]:
+    try:
+        with open(path, "rb") as fh:
+            text = fh.read()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read train config: {exc.strerror}") from None
+    try:
+        return tomllib.loads(text.decode()) if path.endswith(".toml") else json.loads(text)
+    except (ValueError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"{path}: not a valid train config: {exc}") from None
+
+
+def _plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _build(cls: type, d: Any, where: str):
+    if not isinstance(d, dict):
+        raise ConfigError(f"{where}: expected a table, got {d!r}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ConfigError(f"{where}: unknown keys {unknown} (known: {sorted(names)})")
+    kwargs = {k: _convert(hints[k], v, f"{where}: {k}") for k, v in d.items()}
+    return cls(**kwargs)
+
+
+def _convert(tp: Any, v: Any, where: str) -> Any:
+    if dataclasses.is_dataclass(tp):
+        return _build(tp, v, where)
+    if typing.get_origin(tp) is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(v, list | tuple) or len(v) != len(args):
+            raise ConfigError(f"{where} must be a list of {len(args)} values, got {v!r}")
+        return tuple(_convert(a, x, where) for a, x in zip(args, v, strict=True))
+    if tp is bool:
+        if not isinstance(v, bool):
+            raise ConfigError(f"{where} must be true or false, got {v!r}")
+        return v
+    if tp is int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(f"{where} must be an integer, got {v!r}")
+        return v
+    if tp is float:
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise ConfigError(f"{where} must be a number, got {v!r}")
+        return float(v)
+    if tp is str:
+        if not isinstance(v, str):
+            raise ConfigError(f"{where} must be a string, got {v!r}")
+        return v
+    raise TypeError(f"{where}: unsupported annotation {tp!r}")

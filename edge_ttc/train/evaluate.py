@@ -1,0 +1,437 @@
+"""Evaluation on recordings (not on prepared tensors): the paper's metrics, tables and plots.
+
+For each recording folder: events -> ``filterbank.render`` (the runtime's kernel) -> labels
+(``edge_ttc.labels``) -> the model (a torch checkpoint, or ONNX through the runtime's
+``ModelRunner``) -> metrics over every readout from the object's first events to the impact;
+the Bayesian smoother (``runtime.smoother.smooth_sequence``, reset per recording) over the same
+readouts; and the classical looming baseline (``train.baseline``) over the same readouts.
+
+The report's top-level keys ``ttc_median_pct``, ``theta_err_deg``, ``r_err_mm``,
+``by_ttc_interval``, ``smoothed``, ``n_readouts``, ``n_recordings`` and ``baseline`` are a
+contract other tools read.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from edge_ttc.errors import EdgeTTCError
+from edge_ttc.train import baseline as B
+from edge_ttc.train.metrics import (
+    PAPER_SMOOTHER_REDUCTION,
+    by_interval,
+    core_metrics,
+    intervals_for,
+    paper_targets,
+    windows_for,
+)
+
+REPORT_FORMAT = "edge-ttc eval report 1"
+METRIC_KEYS = ("ttc_median_pct", "theta_err_deg", "r_err_mm")
+
+
+class EvalError(EdgeTTCError):
+    """Evaluation cannot run: no recordings, a model that does not fit the profile, etc."""
+
+
+# -- models ----------------------------------------------------------------------------------
+class TorchPredictor:
+    """A checkpoint, run by torch on (N, C, H, W) uint8 batches."""
+
+    kind = "torch"
+
+    def __init__(self, path: str | os.PathLike, batch: int = 64, threads: int = 0):
+        import torch
+
+        from edge_ttc.profiles import profile_from_dict
+        from edge_ttc.train.checkpoint import load_checkpoint
+
+        if threads:
+            torch.set_num_threads(threads)
+        self.ckpt = load_checkpoint(path)
+        self.profile = profile_from_dict(self.ckpt.profile, where=str(path))
+        self.path, self.sha256, self.batch = str(path), self.ckpt.sha256, batch
+        self.dataset_hash = self.ckpt.meta.get("dataset_hash")
+
+    def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        import torch
+
+        outs = []
+        for s in range(0, len(x), self.batch):
+            xb = torch.from_numpy(np.ascontiguousarray(x[s:s + self.batch]))
+            outs.append([o.numpy() for o in self.ckpt.model.predict(xb)])
+        return tuple(np.concatenate([o[i] for o in outs]) for i in range(3))  # type: ignore
+
+
+class OnnxPredictor:
+    """An exported model through the runtime's ``ModelRunner`` (its ``.batch.onnx`` twin when
+    there is one: the same graph with a dynamic batch, checked by export to agree)."""
+
+    kind = "onnx"
+
+    def __init__(self, path: str | os.PathLike, profile, batch: int = 64, threads: int = 1):
+        from edge_ttc.runtime.model import ModelRunner
+        from edge_ttc.train.checkpoint import file_sha256
+
+        p = Path(path)
+        twin = p.with_name(p.stem + ".batch.onnx")
+        use = twin if twin.is_file() and not p.name.endswith(".batch.onnx") else p
+        self.runner = ModelRunner(use, profile, threads=threads)
+        self.profile = profile
+        self.path, self.sha256, self.batch = str(p), file_sha256(p), batch
+        self.dataset_hash = self.runner.contract.get("dataset_hash")
+        self.step = batch if self.runner.batch_dynamic else 1
+
+    def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        from edge_ttc.filterbank import chw_to_patch4
+
+        outs = []
+        for s in range(0, len(x), self.step):
+            xb = x[s:s + self.step]
+            if self.runner.layout == "patch4":
+                xb = chw_to_patch4(xb)
+            outs.append(self.runner.run(np.ascontiguousarray(xb)))
+        return tuple(np.concatenate([o[i] for o in outs]) for i in range(3))  # type: ignore
+
+
+def contract_profile(path: str | os.PathLike):
+    """The profile an ONNX model's contract was exported for (used when --profile is absent)."""
+    from edge_ttc.profiles import profile_from_dict
+    from edge_ttc.runtime.model import open_session, read_contract
+
+    c = read_contract(open_session(path), str(path))
+    return profile_from_dict({"name": c["profile"], "sensor": c["sensor"],
+                              "filterbank": c["filterbank"]}, where=str(path))
+
+
+def bundled_model(profile) -> Path:
+    """The model a profile ships with (``[model] file``, relative to the profile's folder, then
+    to each profile folder)."""
+    from edge_ttc.profiles import profile_dirs
+
+    rel = profile.model.file
+    if not rel:
+        raise EvalError(f"profile {profile.name!r} names no bundled model ([model] file); "
+                        "pass --model")
+    bases = ([Path(profile.source).parent] if profile.source else []) + profile_dirs()
+    for base in bases:
+        if (base / rel).is_file():
+            return base / rel
+    raise EvalError(f"profile {profile.name!r}: bundled model {rel!r} not found (looked in "
+                    f"{[str(b) for b in bases]}); pass --model")
+
+
+def open_model(model: str | os.PathLike | None, profile_arg, batch: int = 64):
+    """(predictor, profile): the model, and the profile it is checked against."""
+    from edge_ttc.profiles import load_profile
+
+    if model is None:
+        if profile_arg is None:
+            raise EvalError("without --model, --profile names the bundled model to use")
+        model = bundled_model(load_profile(profile_arg))
+    path = Path(model)
+    if not path.is_file():
+        raise EvalError(f"{path}: no such model file")
+    if path.suffix == ".onnx":
+        profile = load_profile(profile_arg) if profile_arg else contract_profile(path)
+        return OnnxPredictor(path, profile, batch), profile
+    pred = TorchPredictor(path, batch)
+    if profile_arg is None:
+        return pred, pred.profile
+    profile = load_profile(profile_arg)
+    _check_profile(pred.profile, profile, path)
+    return pred, profile
+
+
+def _check_profile(model_profile, profile, path: Path) -> None:
+    from edge_ttc.runtime.contract import profile_part
+
+    a, b = profile_part(model_profile), profile_part(profile)
+    for key in a:
+        if a[key] != b[key]:
+            raise EvalError(f"{path}: trained for profile {model_profile.name!r}, whose "
+                            f"{key!r} differs from profile {profile.name!r}'s")
+
+
+# -- one recording ---------------------------------------------------------------------------
+@dataclass
+class Scored:
+    """Every scored readout of one recording, with the truth and all three estimators."""
+
+    name: str
+    t_us: np.ndarray
+    tau: np.ndarray
+    r: np.ndarray
+    theta: np.ndarray
+    tau_hat: np.ndarray
+    p_r: np.ndarray
+    p_theta: np.ndarray
+    post_r: np.ndarray
+    post_theta: np.ndarray
+    base: B.BaselineTrack
+    in_view: np.ndarray
+
+
+def list_recordings(folder) -> list[Path]:
+    """A recording folder, a folder of them (sorted by name), or a list of either."""
+    if isinstance(folder, list | tuple):
+        return [r for f in folder for r in list_recordings(f)]
+    root = Path(folder)
+    if (root / "recording.json").is_file():
+        return [root]
+    if not root.is_dir():
+        raise EvalError(f"{root}: no such folder")
+    recs = sorted(p for p in root.iterdir() if (p / "recording.json").is_file())
+    if not recs:
+        raise EvalError(f"{root}: no recordings (folders with recording.json) inside")
+    return recs
+
+
+def score_recording(rec: Path, profile, predict, smoother_cfg,
+                    baseline_cfg: B.BaselineConfig | None = None, timing=None) -> Scored:
+    from edge_ttc.events import read_events
+    from edge_ttc.filterbank import render
+    from edge_ttc.labels import labels_at, load_truth, readout_times
+    from edge_ttc.runtime.smoother import smooth_sequence
+
+    timing = timing if timing is not None else {}
+    t0 = time.perf_counter()
+    truth = load_truth(rec)
+    times = readout_times(truth, profile)
+    if times.size == 0:
+        raise EvalError(f"{rec}: no readout between the object's first events and the impact")
+    events = read_events(rec / "events.raw")
+    t_us, x = render(events, profile, start_us=int(times[0]), end_us=int(times[-1]))
+    keep = np.isin(t_us, times)
+    t_us, x = t_us[keep], x[keep]
+    lab = labels_at(truth, t_us, profile)
+    t1 = time.perf_counter()
+    tau_hat, p_r, p_theta = predict(x)
+    t2 = time.perf_counter()
+    resets = np.zeros(t_us.size, bool)
+    resets[0] = True
+    post_r, post_theta = smooth_sequence(p_r, p_theta, smoother_cfg, resets)
+    meta = truth.meta
+    base = B.track(events, t_us, meta["camera"], float(meta["object"]["diameter_m"]),
+                   profile.filterbank.readout_period_us, baseline_cfg)
+    t3 = time.perf_counter()
+    for key, dt in (("render_s", t1 - t0), ("model_s", t2 - t1), ("baseline_s", t3 - t2)):
+        timing[key] = timing.get(key, 0.0) + dt
+    return Scored(rec.name, t_us, lab["tau_s"], lab["r_bin"], lab["theta_bin"],
+                  np.asarray(tau_hat, np.float64), p_r, p_theta, post_r, post_theta, base,
+                  lab["in_view"])
+
+
+# -- the report ------------------------------------------------------------------------------
+def _cat(scored: list[Scored], attr: str) -> np.ndarray:
+    return np.concatenate([getattr(s, attr) for s in scored])
+
+
+def _metrics(tau, tau_hat, r, r_hat, th, th_hat, intervals, mask=None) -> dict[str, Any]:
+    def block(m):
+        return core_metrics(tau[m], None if tau_hat is None else tau_hat[m], r[m], r_hat[m],
+                            th[m], th_hat[m])
+
+    mask = np.ones(tau.size, bool) if mask is None else mask
+    out = block(mask)
+    out["by_ttc_interval"] = by_interval(tau, intervals, lambda m: block(m & mask))
+    return out
+
+
+def smoothed_windows(scored: list[Scored], windows_ms) -> list[dict[str, Any]]:
+    """Posterior after integrating T_start → τ = w (one estimate per recording and window),
+    next to the raw network output at the same readout."""
+    rows = []
+    for w in windows_ms:
+        picks = []
+        for s in scored:
+            idx = np.flatnonzero(s.tau >= w / 1000.0)
+            if idx.size:
+                picks.append((s, int(idx[-1])))
+        r = np.array([s.r[k] for s, k in picks], np.int64)
+        th = np.array([s.theta[k] for s, k in picks], np.int64)
+        sm = core_metrics(np.ones(r.size), None, r,
+                          np.array([s.post_r[k].argmax() for s, k in picks], np.int64), th,
+                          np.array([s.post_theta[k].argmax() for s, k in picks], np.int64))
+        raw = core_metrics(np.ones(r.size), None, r,
+                           np.array([s.p_r[k].argmax() for s, k in picks], np.int64), th,
+                           np.array([s.p_theta[k].argmax() for s, k in picks], np.int64))
+        rows.append({"window": f"T_start-{w:g}ms", "end_ms": w, "n_recordings": len(picks),
+                     "theta_err_deg": sm["theta_err_deg"], "r_err_mm": sm["r_err_mm"],
+                     "theta_err_paper": sm["theta_err_paper"], "r_err_paper": sm["r_err_paper"],
+                     "raw_theta_err_deg": raw["theta_err_deg"], "raw_r_err_mm": raw["r_err_mm"]})
+    return rows
+
+
+def build_report(scored: list[Scored], profile, smoother_cfg) -> dict[str, Any]:
+    tau, r, th = _cat(scored, "tau"), _cat(scored, "r"), _cat(scored, "theta")
+    tau_hat = _cat(scored, "tau_hat")
+    r_hat, th_hat = _cat(scored, "p_r").argmax(1), _cat(scored, "p_theta").argmax(1)
+    sr_hat, sth_hat = _cat(scored, "post_r").argmax(1), _cat(scored, "post_theta").argmax(1)
+    intervals = intervals_for(profile.name, float(tau.max()))
+    windows = windows_for(profile.name, intervals)
+
+    cnn = _metrics(tau, tau_hat, r, r_hat, th, th_hat, intervals)
+    smoothed = _metrics(tau, None, r, sr_hat, th, sth_hat, intervals)
+    smoothed["windows"] = smoothed_windows(scored, windows)
+    smoothed["config"] = _plain_cfg(smoother_cfg)
+    smoothed["description"] = ("posterior_t ∝ ((1−ε)·posterior_{t−1} + ε·uniform) · p_t^β, "
+                               "reset at each recording's first readout; 'windows' integrate "
+                               "from T_start to τ = end_ms (the estimate at that readout)")
+    w = smoothed["windows"]
+    if len(w) >= 2 and w[0]["n_recordings"] and w[-1]["n_recordings"]:
+        smoothed["reduction_longest_vs_shortest"] = {
+            k: _reduction(w[0][k], w[-1][k]) for k in ("theta_err_deg", "r_err_mm")}
+        smoothed["paper_reduction"] = dict(PAPER_SMOOTHER_REDUCTION)
+
+    bt = [s.base for s in scored]
+    b_tau, b_r, b_th = (np.concatenate(v) for v in zip(*(B.fill_missing(t) for t in bt),
+                                                        strict=True))
+    valid = np.concatenate([t.valid for t in bt])
+    base = _metrics(tau, b_tau, r, b_r, th, b_th, intervals)
+    base.update({
+        "method": "convex hull of density-filtered events -> effective diameter d, "
+                  "tau = (1/d)/(-d(1/d)/dt) over a line fit, impact point from the hull "
+                  "centroid in metres (Z = f*D/d with the object's diameter D) extrapolated to "
+                  "the impact time; no estimate yet counts as tau=0, R bin 0, theta bin 0",
+        "coverage": float(valid.mean()) if valid.size else 0.0,
+        "valid_only": core_metrics(tau[valid], b_tau[valid], r[valid], b_r[valid], th[valid],
+                                   b_th[valid]),
+        "cnn_on_same_readouts": core_metrics(tau[valid], tau_hat[valid], r[valid],
+                                             r_hat[valid], th[valid], th_hat[valid]),
+    })
+
+    paper = paper_targets(profile.name)
+    report: dict[str, Any] = {
+        "format": REPORT_FORMAT,
+        "profile": profile.name,
+        "n_recordings": len(scored),
+        "n_readouts": int(tau.size),
+        **{k: cnn[k] for k in ("ttc_median_pct", "theta_err_deg", "r_err_mm",
+                               "theta_err_paper", "r_err_paper")},
+        "by_ttc_interval": cnn["by_ttc_interval"],
+        "smoothed": smoothed,
+        "baseline": base,
+        "paper": paper,
+        "checks": {
+            "beats_paper": {k: bool(cnn[k] < paper[k]) for k in METRIC_KEYS},
+            "smoothed_better_than_raw": {
+                k: bool(smoothed[k] < cnn[k]) for k in ("theta_err_deg", "r_err_mm")},
+            "cnn_better_than_baseline": {k: bool(cnn[k] < base[k]) for k in METRIC_KEYS},
+        },
+        "in_view_only": core_metrics(*(a[m] for a, m in
+                                       zip((tau, tau_hat, r, r_hat, th, th_hat),
+                                           [_cat(scored, "in_view")] * 6, strict=True))),
+        "per_recording": [_per_recording(s) for s in scored],
+    }
+    return report
+
+
+def _reduction(short: float, long: float) -> float:
+    return float(1.0 - long / short) if short > 0 else float("nan")
+
+
+def _plain_cfg(cfg) -> dict:
+    import dataclasses
+
+    return dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg) else dict(cfg or {})
+
+
+def _per_recording(s: Scored) -> dict[str, Any]:
+    m = core_metrics(s.tau, s.tau_hat, s.r, s.p_r.argmax(1), s.theta, s.p_theta.argmax(1))
+    return {"name": s.name, "n_readouts": int(s.t_us.size), "r_bin": int(s.r[0]),
+            "theta_bin": int(s.theta[0]), "flight_ms": float(s.tau[0] * 1000.0),
+            **{k: m[k] for k in ("ttc_median_pct", "theta_err_deg", "r_err_mm")},
+            "smoothed_final": {"r_bin": int(s.post_r[-1].argmax()),
+                               "theta_bin": int(s.post_theta[-1].argmax())}}
+
+
+def evaluate(model: str | os.PathLike | None, recordings: str | os.PathLike, profile=None,
+             plots: str | os.PathLike | None = None, batch: int = 64,
+             baseline_cfg: B.BaselineConfig | None = None, log: TextIO | None = None,
+             smoother_cfg=None) -> dict[str, Any]:
+    """Score ``model`` (a checkpoint, an .onnx file, or None for the profile's bundled model) on
+    every recording under ``recordings``; return the report (and write plots)."""
+    log = log or sys.stderr
+    predict, prof = open_model(model, profile, batch)
+    smoother_cfg = smoother_cfg or prof.smoother
+    recs = list_recordings(recordings)
+    timing: dict[str, float] = {}
+    scored = []
+    t0 = time.perf_counter()
+    for i, rec in enumerate(recs):
+        scored.append(score_recording(rec, prof, predict, smoother_cfg, baseline_cfg, timing))
+        print(f"\reval [{i + 1}/{len(recs)}] {rec.name}", end="", file=log, flush=True)
+    print(file=log)
+    report = build_report(scored, prof, smoother_cfg)
+    report.update({
+        "model": str(predict.path), "model_kind": predict.kind, "model_sha256": predict.sha256,
+        "training_dataset_hash": predict.dataset_hash, "recordings": str(recordings),
+        "timing_s": {**{k: round(v, 3) for k, v in timing.items()},
+                     "total_s": round(time.perf_counter() - t0, 3)},
+    })
+    if plots:
+        from edge_ttc.train.plots import write_plots
+
+        report["plots"] = write_plots(scored, report, prof, Path(plots))
+    return report
+
+
+def write_report(report: dict[str, Any], path: str | os.PathLike) -> None:
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + ".part")
+    tmp.write_text(json.dumps(report, indent=2, allow_nan=True) + "\n")
+    os.replace(tmp, p)
+
+
+def format_tables(report: dict[str, Any]) -> str:
+    """The report's headline tables as Markdown (what RESULTS.md shows)."""
+    paper = report["paper"]
+    b, sm = report["baseline"], report["smoothed"]
+    lines = [
+        f"profile {report['profile']}: {report['n_recordings']} recordings, "
+        f"{report['n_readouts']} readouts",
+        "",
+        "| estimator | median τ error % | θ error ° | R error mm |",
+        "|---|---|---|---|",
+        f"| paper (test) | {paper['ttc_median_pct']:.2f} | {paper['theta_err_deg']:.2f} | "
+        f"{paper['r_err_mm']:.2f} |",
+        f"| CNN | {report['ttc_median_pct']:.2f} | {report['theta_err_deg']:.2f} | "
+        f"{report['r_err_mm']:.2f} |",
+        f"| CNN + smoother | – | {sm['theta_err_deg']:.2f} | {sm['r_err_mm']:.2f} |",
+        f"| looming baseline | {b['ttc_median_pct']:.2f} | {b['theta_err_deg']:.2f} | "
+        f"{b['r_err_mm']:.2f} |",
+        "",
+        "| τ interval | readouts | CNN τ % | CNN θ ° | CNN R mm | smoothed θ ° | smoothed R mm "
+        "| baseline τ % | baseline θ ° | baseline R mm |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for c, s, bb in zip(report["by_ttc_interval"], sm["by_ttc_interval"],
+                        b["by_ttc_interval"], strict=True):
+        lines.append(f"| {c['interval']} | {c['n']} | {c['ttc_median_pct']:.2f} | "
+                     f"{c['theta_err_deg']:.2f} | {c['r_err_mm']:.2f} | {s['theta_err_deg']:.2f} "
+                     f"| {s['r_err_mm']:.2f} | {bb['ttc_median_pct']:.2f} | "
+                     f"{bb['theta_err_deg']:.2f} | {bb['r_err_mm']:.2f} |")
+    lines += ["", "| smoother window | recordings | θ ° (raw) | θ ° smoothed | R mm (raw) "
+                  "| R mm smoothed |", "|---|---|---|---|---|---|"]
+    for w in sm["windows"]:
+        lines.append(f"| {w['window']} | {w['n_recordings']} | {w['raw_theta_err_deg']:.2f} | "
+                     f"{w['theta_err_deg']:.2f} | {w['raw_r_err_mm']:.2f} | "
+                     f"{w['r_err_mm']:.2f} |")
+    return "\n".join(lines)
+
+
+def evaluate_recordings(model, recordings, profile=None, batch: int = 64) -> dict[str, Any]:
+    """The report without plots or progress output (for other tools: export's int8 check)."""
+    import io
+
+    return evaluate(model, recordings, profile, batch=batch, log=io.StringIO())
