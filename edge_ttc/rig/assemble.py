@@ -294,6 +294,21 @@ def assemble(events: np.ndarray, width: int, height: int, data: MocapData, marke
     return meta
 
 
+def _t_near(traj: CameraTrajectory, obj: ObjectSpec) -> float:
+    """When the object's front comes within the simulator's near plane (``scene.z_near_m``)
+    of the camera: the labels, the augmentation and the simulator all count it as gone there
+    (its image would grow without bound; the events that follow are kept)."""
+    from edge_ttc.sim.config import SceneConfig
+    from edge_ttc.sim.scene import ObjectShape, capsule
+
+    shape = ObjectShape(obj.kind, obj.diameter_m, obj.length_m, obj.tip_length_m)
+    vel = np.gradient(traj.pos, traj.t_us * 1e-6, axis=0)
+    a, b = capsule(shape, traj.pos, vel)
+    front = np.minimum(a[:, 2], b[:, 2]) - shape.radius_m
+    near = np.nonzero(front <= SceneConfig().z_near_m)[0]
+    return float(traj.t_us[near[0]]) if near.size else float(traj.impact["t_us"])
+
+
 def _label_uncertainty(traj: CameraTrajectory, calib: Calibration, sync: ClockSync) -> dict:
     imp = traj.impact
     t_mocap = float(sync.to_mocap_s(imp["t_us"]))
@@ -329,7 +344,7 @@ def _metadata(ev, traj, calib, sync, obj, opts, t_first, n_masked, sources) -> d
                    "speed_min_mps": float(speeds.min()), "speed_max_mps": float(speeds.max())},
         "t_first_event_us": t_first,
         "t_appear_us": float(traj.t_us[0]),
-        "t_near_us": None,
+        "t_near_us": _t_near(traj, obj),
         "duration_us": float(imp["t_us"] + opts.postroll_us),
         "events": {"file": "events.raw", "format": "evt3", "count": int(ev.size),
                    "sync_led_events_removed": n_masked},
