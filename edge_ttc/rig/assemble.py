@@ -63,6 +63,7 @@ class AssembleOptions:
     max_extrapolate_s: float = 0.010  # a track may stop this short of the camera plane
     min_speed_mps: float = 0.5  # an object never faster than this was not thrown (units?)
     postroll_us: float = 1000.0  # events kept after the impact
+    preroll_us: float = 200000.0  # events kept before the first sync blink or tracked sample
     keep_sync_events: bool = False  # keep the sync LED's events
     sync_led_window_us: float = 150000.0  # after its last onset the LED may still switch off
     allow_unseen_object: bool = False  # write a recording whose object no event shows
@@ -261,8 +262,12 @@ def assemble(events: np.ndarray, width: int, height: int, data: MocapData, marke
         if keep_t.sum() >= 2:
             traj = CameraTrajectory(traj.t_us[keep_t], traj.pos[keep_t], traj.impact, traj.info)
     imp = traj.impact
-    keep = _sync_led_mask(events, sync, opts)
-    keep &= events["t"] <= imp["t_us"] + opts.postroll_us
+    # a DVS file holding several shots: this one's folder starts shortly before its sync
+    # blinks or its track, whichever comes first, and ends just after its impact
+    t_start = min([float(traj.t_us[0])] + [p[0] for p in sync.pairs[:1]]) - opts.preroll_us
+    window = (events["t"] >= t_start) & (events["t"] <= imp["t_us"] + opts.postroll_us)
+    led = ~_sync_led_mask(events, sync, opts)
+    keep = window & ~led
     ev = events[keep]
     if ev.size == 0:
         raise RigError("no events before the impact: is this the shot's DVS recording?")
@@ -287,7 +292,7 @@ def assemble(events: np.ndarray, width: int, height: int, data: MocapData, marke
     rows = np.column_stack([traj.t_us.astype(np.float64), traj.pos])
     np.savetxt(out / "trajectory.csv", rows, delimiter=",", header="t_us,x_m,y_m,z_m",
                comments="", fmt=["%d", "%.9f", "%.9f", "%.9f"])
-    meta = _metadata(ev, traj, calib, sync, obj, opts, t_first, int((~keep).sum()),
+    meta = _metadata(ev, traj, calib, sync, obj, opts, t_first, int((led & window).sum()),
                      sources or {})
     meta["rig"]["event_support"] = support
     (out / "recording.json").write_text(json.dumps(meta, indent=2) + "\n")
@@ -347,7 +352,8 @@ def _metadata(ev, traj, calib, sync, obj, opts, t_first, n_masked, sources) -> d
         "t_near_us": _t_near(traj, obj),
         "duration_us": float(imp["t_us"] + opts.postroll_us),
         "events": {"file": "events.raw", "format": "evt3", "count": int(ev.size),
-                   "sync_led_events_removed": n_masked},
+                   "sync_led_events_removed": n_masked,
+                   "window_us": [int(ev["t"][0]), int(ev["t"][-1])]},
         "trajectory": {"file": "trajectory.csv", "rate_hz": opts.rate_hz,
                        "columns": ["t_us", "x_m", "y_m", "z_m"],
                        "point": "object centre (mocap marker centroid)", **traj.info},

@@ -28,6 +28,9 @@ def _options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-gap-ms", type=float, default=10.0, help="fill marker gaps up to this")
     p.add_argument("--max-extrapolate-ms", type=float, default=10.0,
                    help="a track may stop this short of the camera plane (default 10 ms)")
+    p.add_argument("--preroll-ms", type=float, default=200.0,
+                   help="events kept before the first sync blink or tracked sample (default "
+                        "200 ms; earlier ones, e.g. other shots in the same file, are dropped)")
     p.add_argument("--keep-sync-events", action="store_true",
                    help="keep the sync LED's events (default: its pixels are blanked while "
                         "it blinks)")
@@ -76,6 +79,7 @@ def _opts(args):
     return AssembleOptions(rate_hz=args.rate_hz, max_gap_s=args.max_gap_ms * 1e-3,
                            max_extrapolate_s=args.max_extrapolate_ms * 1e-3,
                            keep_sync_events=args.keep_sync_events,
+                           preroll_us=args.preroll_ms * 1e3,
                            allow_unseen_object=args.allow_unseen_object)
 
 
