@@ -143,18 +143,27 @@ def _event_kernel(dx, dy, dz, geoms, scale):
     kind = np.empty(n, np.int8)
     for i in range(n):
         g = geoms[i]
-        d_sil, sees_tip, _ = capsule_hit(dx[i], dy[i], dz[i], g)
+        d_sil, _, d_tip = capsule_hit(dx[i], dy[i], dz[i], g)
         dist[i] = d_sil * scale[i]
         hit = _first_hit(dx[i], dy[i], dz[i], g) if d_sil < 0.0 else np.inf
         if hit < np.inf:
             depth[i] = hit * dz[i]
         else:
             depth[i] = _nearest_axis_depth(dx[i], dy[i], dz[i], g)
-        if g[7] >= 0.0 and dist[i] < -INTERIOR_PX:
-            kind[i] = TIP_BODY
-        else:
-            kind[i] = TIP if (sees_tip and g[7] >= 0.0) else BODY
+        kind[i] = _edge_kind(dist[i], d_tip * scale[i], g[7] >= 0.0)
     return dist, depth, kind
+
+
+@nb.njit(cache=True, inline="always")
+def _edge_kind(d_sil_px, d_tip_px, has_tip):
+    """The edge an event at this pixel comes from: deep inside the silhouette the tip's edge;
+    near the outline the tip's part of it when the tip is (about) the nearest part, even
+    just outside (an event of the tip leaving), else the body's."""
+    if not has_tip:
+        return BODY
+    if d_sil_px < -INTERIOR_PX:
+        return TIP_BODY
+    return TIP if d_tip_px <= d_sil_px + 0.5 else BODY
 
 
 @nb.njit(cache=True)
@@ -271,34 +280,48 @@ def move_events(truth: GroundTruth, events: np.ndarray, mask: np.ndarray, rotati
 
 # -- event density -------------------------------------------------------------------------------
 DENSITY_BIN_US = 200  # the filterbank's step: factors follow the flight at its resolution
-SWEEP_STEP_PX = 0.5  # the outline moves at most this between two coverage samples
+SWEEP_STEP_PX = 1.0  # the outline moves at most this between two coverage samples
 MAX_DENSITY = 4.0  # copies per event at most (where the original barely made any)
 
 
 @nb.njit(cache=True)
 def _swept(geoms, boxes, dxm, dym, dzm, scale):
     """Per step k (from row k-1 to row k), the pixel area each kind of edge swept: the summed
-    change of anti-aliased coverage where the ray sees the body / the tip, and the pixels deep
-    inside the silhouette that changed between tip and body."""
+    change of anti-aliased coverage (of the body or the tip part of the outline, by the rule
+    events are told apart by), and the pixels deep inside the silhouette that changed between
+    tip and body. One outline evaluation per pixel and step: the last step's is kept in
+    full-frame buffers (outside its box a pixel's coverage is 0, which the buffers hold)."""
+    h, w = dxm.shape
+    cov = np.zeros((h, w))
+    d_sil = np.full((h, w), np.inf)
+    d_tip = np.full((h, w), np.inf)
     n = geoms.shape[0]
-    out = np.zeros((n, 3))
-    for k in range(1, n):
-        if geoms[k - 1, 8] <= 0.0 and geoms[k, 8] <= 0.0:
-            continue
-        x0, y0 = min(boxes[k - 1, 0], boxes[k, 0]), min(boxes[k - 1, 1], boxes[k, 1])
-        x1, y1 = max(boxes[k - 1, 2], boxes[k, 2]), max(boxes[k - 1, 3], boxes[k, 3])
+    out = np.zeros((n, N_KINDS))
+    for k in range(n):
+        g = geoms[k]
+        j = max(k - 1, 0)
+        x0, y0 = min(boxes[j, 0], boxes[k, 0]), min(boxes[j, 1], boxes[k, 1])
+        x1, y1 = max(boxes[j, 2], boxes[k, 2]), max(boxes[j, 3], boxes[k, 3])
+        has_tip = g[7] >= 0.0
         for y in range(y0, y1):
             for x in range(x0, x1):
                 s = scale[y, x]
-                d0, tip0, _ = capsule_hit(dxm[y, x], dym[y, x], dzm[y, x], geoms[k - 1])
-                d1, tip1, _ = capsule_hit(dxm[y, x], dym[y, x], dzm[y, x], geoms[k])
-                c0 = min(max(0.5 - d0 * s, 0.0), 1.0) * (geoms[k - 1, 8] > 0.0)
-                c1 = min(max(0.5 - d1 * s, 0.0), 1.0) * (geoms[k, 8] > 0.0)
-                has_tip = geoms[k, 7] >= 0.0
-                if has_tip and tip0 != tip1 and d0 * s < -INTERIOR_PX and d1 * s < -INTERIOR_PX:
-                    out[k, TIP_BODY] += 1.0
-                else:
-                    out[k, TIP if (tip1 and has_tip) else BODY] += abs(c1 - c0)
+                c1, s1, t1 = 0.0, np.inf, np.inf
+                if g[8] > 0.0:
+                    a, _, b = capsule_hit(dxm[y, x], dym[y, x], dzm[y, x], g)
+                    s1, t1 = a * s, b * s
+                    c1 = min(max(0.5 - s1, 0.0), 1.0)
+                c0, s0, t0 = cov[y, x], d_sil[y, x], d_tip[y, x]
+                if k > 0:
+                    if has_tip and s0 < -INTERIOR_PX and s1 < -INTERIOR_PX:
+                        if (t0 <= 0.0) != (t1 <= 0.0):
+                            out[k, TIP_BODY] += 1.0
+                    elif c1 != c0:
+                        # the part that covers the pixel more is the one that came or left
+                        kind = _edge_kind(s1, t1, has_tip) if c1 >= c0 else _edge_kind(
+                            s0, t0, has_tip)
+                        out[k, TIP if kind == TIP else BODY] += abs(c1 - c0)
+                cov[y, x], d_sil[y, x], d_tip[y, x] = c1, s1, t1
     return out
 
 

@@ -24,6 +24,7 @@ COMMANDS: dict[str, str] = {
     "calibrate": "edge_ttc.rig.cli_calibrate",
     "recording": "edge_ttc.rig.cli_recording",
     "filterbank": "edge_ttc.filterbank.cli",
+    "dataset": "edge_ttc.dataset_cli",
     "train": "edge_ttc.train.cli_train",
     "eval": "edge_ttc.train.cli_eval",
     "ablate": "edge_ttc.train.cli_ablate",
