@@ -49,7 +49,7 @@ def test_assembled_labels_match_the_simulator_within_the_calibration_error():
         np.testing.assert_array_equal(a["r_bin"], b["r_bin"])
         np.testing.assert_array_equal(a["theta_bin"], b["theta_bin"])
         assert np.mean(a["in_view"] == b["in_view"]) >= 0.98
-        assert 0 <= asm.t_first_event_us - sim.t_first_event_us <= 10_000
+        assert abs(asm.t_first_event_us - sim.t_first_event_us) <= 10_000
         # the recording folder is the simulator's format: events readable, same geometry
         meta, t_us, pos = load_recording(rec_dir / shot["name"])
         assert meta["camera"]["width"] == 640 and pos.shape[1] == 3

@@ -188,15 +188,17 @@ def _impact(t_us: np.ndarray, pos: np.ndarray) -> dict:
 
 
 def object_event_support(events: np.ndarray, traj: CameraTrajectory, calib: Calibration,
-                         obj: ObjectSpec, window_us: int = 1000, margin_px: float = 3.0,
-                         min_events: int = 4) -> tuple[int | None, float]:
+                         obj: ObjectSpec, window_us: int = 2000, margin_px: float = 3.0,
+                         min_pixels: int = 4, sustain: int = 3) -> tuple[int | None, float]:
     """The object's first events, and how well the events follow its projected track.
 
-    A 1 ms window *supports* the track when its events inside the projected silhouette (plus a
-    margin) number at least ``min_events`` and five times what the background would put there.
-    The first supporting window gives the first events; the support is the share of supporting
-    windows from there to the impact. A mocap track that is not this recording's object (or a
-    wrong calibration) has events only by chance along it.
+    A 2 ms window *supports* the track when the pixels with events inside the projected
+    silhouette (plus a margin) number at least ``min_pixels`` and five times what the
+    background would light there (distinct pixels: a hot pixel's burst counts once). The first
+    events are those of the first supporting window that ``sustain`` of the next five windows
+    support too; the support is the share of supporting windows from there to the impact. A
+    mocap track that is not this recording's object (or a wrong calibration) has events only
+    by chance along it.
     """
     from edge_ttc.sim.camera import Camera
 
@@ -206,28 +208,27 @@ def object_event_support(events: np.ndarray, traj: CameraTrajectory, calib: Cali
     t = events["t"]
     radius = 0.5 * obj.diameter_m + 0.5 * obj.length_m
     area_rate = events.size / max(float(t[-1] - t[0]), 1.0) / (cam.width * cam.height)
-    t_first, hits, windows = None, 0, 0
-    t_stop = traj.impact["t_us"] - 2 * window_us
-    for t0 in np.arange(traj.t_us[0], t_stop, window_us):
+    starts = np.arange(traj.t_us[0], traj.impact["t_us"] - 2 * window_us, window_us)
+    hits, firsts = [], []
+    for t0 in starts:
         p = np.stack([np.interp(t0 + window_us / 2, traj.t_us, traj.pos[:, k]) for k in range(3)])
         if p[2] <= 2 * radius:
             break
         box = cam.sphere_extent(p, radius)
         u0, v0 = max(box[0] - margin_px, 0), max(box[1] - margin_px, 0)
         u1, v1 = min(box[2] + margin_px, cam.width - 1), min(box[3] + margin_px, cam.height - 1)
-        if u1 <= u0 or v1 <= v0:
-            continue
         lo, hi = np.searchsorted(t, [t0, t0 + window_us])
         w = events[lo:hi]
         inside = (w["x"] >= u0) & (w["x"] <= u1) & (w["y"] >= v0) & (w["y"] <= v1)
-        expected = area_rate * window_us * (u1 - u0 + 1) * (v1 - v0 + 1)
-        hit = inside.sum() >= max(min_events, 5 * expected)
-        if t_first is None and hit:
-            t_first = int(w["t"][inside].min())
-        if t_first is not None:
-            windows += 1
-            hits += int(hit)
-    return t_first, (hits / windows if windows else 0.0)
+        n_pix = np.unique(w["y"][inside].astype(np.int64) * cam.width + w["x"][inside]).size
+        expected = area_rate * window_us * max(u1 - u0 + 1, 0) * max(v1 - v0 + 1, 0)
+        hits.append(u1 > u0 and v1 > v0 and n_pix >= max(min_pixels, 5 * expected))
+        firsts.append(int(w["t"][inside].min()) if inside.any() else None)
+    h = np.array(hits, bool)
+    for i in np.nonzero(h)[0]:
+        if h[i + 1:i + 6].sum() >= min(sustain, h.size - i - 1):
+            return firsts[i], float(h[i:].mean())
+    return None, 0.0
 
 
 def _sync_led_mask(events: np.ndarray, sync: ClockSync, opts: AssembleOptions) -> np.ndarray:
@@ -279,7 +280,7 @@ def assemble(events: np.ndarray, width: int, height: int, data: MocapData, marke
     if t_first is None or support < opts.min_event_support:
         found = ("no events at the object's projected position along its whole track"
                  if t_first is None else f"the events follow the object's projected track in "
-                 f"only {100 * support:.0f} % of its 1 ms windows")
+                 f"only {100 * support:.0f} % of its 2 ms windows")
         msg = (f"{found}: wrong calibration, or the events and the mocap are not of the same "
                "shot?")
         if not opts.allow_unseen_object:
@@ -324,12 +325,13 @@ def _label_uncertainty(traj: CameraTrajectory, calib: Calibration, sync: ClockSy
     s_pos = ext.get("camera_position_mm", math.nan)
     s_rot = math.radians(ext.get("rotation_deg", math.nan))
     dist_mm = 1e3 * math.hypot(imp["x_m"], imp["y_m"])
+    s_xy_traj = math.sqrt(2.0) * traj.info["residual_rms_mm"]  # X and Y at the crossing
     # where the camera plane is, is uncertain by the extrinsics: the object crosses it earlier
     # or later by that distance over its speed
     s_plane = 1e-3 * math.hypot(s_pos, s_rot * dist_mm) / max(vz, 1e-3) * 1e6
     return {"tau_us": math.sqrt(s_sync ** 2 + s_traj ** 2 + s_plane ** 2), "tau_sync_us": s_sync,
             "tau_trajectory_us": s_traj, "tau_extrinsics_us": s_plane,
-            "impact_xy_mm": math.hypot(s_pos, s_rot * dist_mm),
+            "impact_xy_mm": math.sqrt(s_pos ** 2 + (s_rot * dist_mm) ** 2 + s_xy_traj ** 2),
             "note": "1-sigma; from the clock fit, the marker noise (per sample, an upper "
                     "bound after smoothing) and the extrinsics"}
 
