@@ -185,3 +185,22 @@ def test_serial_device_vanishes_mid_run_and_comes_back(kind, c_listener, dart_re
     assert {(a["tau_100us"], a["r_bin"], a["theta_bin"], a["flags"]) for a in after[-20:]} \
         <= last
     assert counters2["seq_lost"] == 0 and counters2["bad_crc"] == 0
+
+
+def test_demo_end_to_end(dart_model):
+    """`edge-ttc demo`: a simulated shot, frames to a receiver process over a pty, the truth
+    and the latency summary. (With the bundled model it needs no --model.)"""
+    res = RU.edge_ttc("demo", "--model", str(dart_model), *SETS, timeout=600)
+    assert res.returncode == 0, res.stderr
+    out = res.stdout
+    n_alerts = out.count("robot: ALERT")
+    assert "truth: a dart at" in out and "robot: HELLO  schema ok" in out
+    assert n_alerts > 5 and "alerts (sender's record) against the truth" in out
+    assert f"'ALERT': {n_alerts}" in out and "0 malformed, 0 lost" in out
+    assert "latency (ms, p50/p99)" in out
+
+
+def test_demo_without_a_model_says_what_is_missing():
+    res = RU.edge_ttc("demo", "--set", "model.file=models/absent.onnx")
+    assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert "models/absent.onnx" in res.stderr and "--model" in res.stderr

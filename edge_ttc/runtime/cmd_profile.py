@@ -21,6 +21,8 @@ from edge_ttc.runtime.cmd_run import add_common, loop_options
 HELP = "benchmark the real-time loop on a recording: per-stage and end-to-end latency reports"
 
 REFERENCE_CASES = (("dart", 1.0), ("dart", 5.0), ("dart", 20.0), ("ball", 20.0))
+REFERENCE_VARIANTS = (("default", ()),
+                      ("fifo", ("latency.rt_priority=50", "latency.affinity=[0, 1]")))
 REFERENCE_SEED = 2024
 MIN_STEPS = 1000
 
@@ -123,7 +125,10 @@ def _line(r: dict, where) -> str:
 
 
 def reference(args: argparse.Namespace) -> int:
-    """Simulate the reference recordings and profile every reference case, paced."""
+    """Simulate the reference recordings and profile every reference case, paced, under the
+    profiles' own settings and under dedicated-machine settings (SCHED_FIFO, pinned threads)."""
+    import copy
+
     from edge_ttc.profiles import load_profile
     from edge_ttc.sim import SimConfig, simulate, with_noise, write_recording
 
@@ -135,21 +140,25 @@ def reference(args: argparse.Namespace) -> int:
         for obj in sorted({c[0] for c in REFERENCE_CASES}):
             res = simulate(with_noise(SimConfig(object=obj), "default"), REFERENCE_SEED, 0)
             recs[obj] = (write_recording(Path(tmp) / obj, res), res.meta)
-        for obj, rate in REFERENCE_CASES:
-            folder, meta = recs[obj]
-            period = load_profile(obj).filterbank.readout_period_us
-            steps = math.ceil(meta["duration_us"] / period)
-            repeat = max(1, math.ceil(MIN_STEPS / steps))
-            name = f"{obj}-{rate:g}mev"
-            r = profile_once(args, obj, str(folder), rate, repeat, out / name,
-                             title=f"{obj}, {rate:g} Mev/s background, paced, x{repeat}")
-            print(_line(r, out / name), flush=True)
-            rows.append((name, obj, rate, repeat, r))
+        for variant, extra in REFERENCE_VARIANTS:
+            for obj, rate in REFERENCE_CASES:
+                folder, meta = recs[obj]
+                period = load_profile(obj).filterbank.readout_period_us
+                steps = math.ceil(meta["duration_us"] / period)
+                repeat = max(1, math.ceil(MIN_STEPS / steps))
+                name = f"{obj}-{rate:g}mev-{variant}"
+                a = copy.copy(args)
+                a.overrides = [*args.overrides, *extra]
+                r = profile_once(a, obj, str(folder), rate, repeat, out / name,
+                                 title=f"{obj}, {rate:g} Mev/s background, paced, x{repeat}, "
+                                       f"{variant}")
+                print(_line(r, out / name), flush=True)
+                rows.append((name, variant, rate, repeat, r))
     (out / "README.md").write_text(_index(rows))
     (out / "summary.json").write_text(json.dumps(
-        {name: {k: r[k] for k in ("budget_ms", "end_to_end_ms", "deadline_misses",
-                                  "deadline_miss_pct", "shed_readouts", "late_steps", "steps",
-                                  "events_per_s", "workers", "early_readout_us")}
+        {name: {k: r.get(k) for k in ("budget_ms", "end_to_end_ms", "deadline_misses",
+                                      "deadline_miss_pct", "shed_readouts", "late_steps",
+                                      "steps", "events_per_s", "workers", "early_readout_us")}
          for name, _, _, _, r in rows}, indent=2) + "\n")
     return 0
 
@@ -166,18 +175,24 @@ def _index(rows) -> str:
         "edge-ttc profile --reference",
         "```",
         "",
-        "The machine is shared and noisy: figures vary between runs; each report records the "
-        "machine and its load average.",
+        "Each case runs twice: `default` uses the profile as shipped (normal scheduling);",
+        "`fifo` adds `--set latency.rt_priority=50 --set latency.affinity=[0,1]` (SCHED_FIFO,",
+        "threads pinned: what a dedicated robot computer would run). The machine these ran on is",
+        "shared and noisy: figures vary between runs; each report records the machine and its",
+        "load average when it started.",
         "",
-        "| case | laps | steps | e2e p50 | p95 | p99 | max (ms) | budget | misses | shed |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| case | laps | steps | e2e p50 | p95 | p99 | max (ms) | budget | misses | shed | "
+        "load |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for name, _obj, _rate, repeat, r in rows:
+    for name, _variant, _rate, repeat, r in rows:
         e = r["end_to_end_ms"]
+        load = r.get("machine", {}).get("load_average", ["?"])[0]
         lines.append(f"| [{name}]({name}/latency.md) | {repeat} | {r['steps']} | {e['p50']} | "
                      f"{e['p95']} | {e['p99']} | {e['max']} | {r['budget_ms']:g} | "
                      f"{r['deadline_misses']} ({r['deadline_miss_pct']} %) | "
-                     f"{r['shed_readouts']} |")
+                     f"{r['shed_readouts']} | {load} |")
     model = rows[0][4].get("model") if rows else "?"
-    lines += ["", f"Model: `{model}`.", ""]
+    lines += ["", f"Model: `{model}` (sha256 of its checkpoint: "
+              f"`{rows[0][4].get('model_sha256') if rows else '?'}`).", ""]
     return "\n".join(lines)

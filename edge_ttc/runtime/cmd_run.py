@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 
@@ -109,9 +110,11 @@ def run(args: argparse.Namespace) -> int:
     if not link and not args.quiet:
         streams.append(sys.stdout)
     m = machine()
+    old_term = signal.signal(signal.SIGTERM, _interrupt)  # a service stop ends like ^C
     try:
         result, _ = S.Session(profile, runner, model_path, source, link, opts).run(streams)
     finally:
+        signal.signal(signal.SIGTERM, old_term)
         if link is not None:
             link.flush(1.0)
             link.close()
@@ -132,6 +135,10 @@ def run(args: argparse.Namespace) -> int:
         np.savez(args.predictions, **result.predictions)
     print(summary_line(report), file=sys.stderr)
     return 0
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
 
 
 def summary_line(r: dict) -> str:

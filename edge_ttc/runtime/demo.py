@@ -72,17 +72,23 @@ def _truth(meta: dict) -> str:
             f"{fl['duration_s'] * 1e3:.1f} ms, impact at t = {imp['t_us'] / 1e3:.1f} ms, "
             f"(x, y) = ({imp['x_m'] * 1e3:.0f}, {imp['y_m'] * 1e3:.0f}) mm: "
             f"R = {imp['r_m'] * 1e3:.0f} mm (bin {imp['r_bin']}, {lo:.0f}-{hi_txt} mm), "
-            f"theta = {imp['theta_deg']:.0f} deg (bin {imp['theta_bin']}, {th}-{th + 30} deg)\n"
-            "robot side (another process, decoding the serial frames as they arrive):\n")
+            f"theta = {imp['theta_deg']:.0f} deg (bin {imp['theta_bin']}, {th}-{th + 30} deg)\n")
 
 
 def _run(args, profile, runner, model_path, folder: Path):
     from edge_ttc.runtime import session as S
     from edge_ttc.runtime.infer import model_id
-    from edge_ttc.runtime.loop import LoopOptions
+    from edge_ttc.runtime.loop import Loop, LoopOptions
     from edge_ttc.runtime.report import build_report
     from edge_ttc.runtime.sources import open_source
 
+    source = open_source(str(folder), profile, paced=True)
+    opts = LoopOptions(mode="paced", speed=args.speed)
+    print("preparing the loop (the first run on a machine compiles its numba kernels: up to a "
+          "minute; later runs start at once)", flush=True)
+    loop = Loop(profile, runner, source, None, opts)
+    loop.prepare()
+    print("robot side (another process, decoding the serial frames as they arrive):", flush=True)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     frames = folder / "frames.jsonl"
     recv = S.PtyReceiver([sys.executable, "-m", "edge_ttc.runtime.demo", "--receiver",
@@ -92,9 +98,11 @@ def _run(args, profile, runner, model_path, folder: Path):
         link = S.open_link(profile, recv.path, None, model_id(runner.contract, runner.path))
         if not recv.wait_for(1):
             raise S.ReceiverError(f"the demo receiver on {recv.path} never got the HELLO")
-        source = open_source(str(folder), profile, paced=True)
-        opts = LoopOptions(mode="paced", speed=args.speed)
-        result, _ = S.Session(profile, runner, model_path, source, link, opts).run()
+        loop.link = link
+        try:
+            result = loop.run()
+        finally:
+            source.close()
     finally:
         if link is not None:
             link.flush(2.0)

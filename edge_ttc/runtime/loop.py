@@ -61,7 +61,7 @@ from edge_ttc.runtime.sources import warm_up as warm_sources
 from firmware_bridge.protocol import Alert
 
 N_SLOTS = 3  # one being written, one waiting, one being inferred
-TAIL_US = 50  # paced replay: an ingest just before each boundary, so little is left after it
+TAIL_US = 100  # paced replay: an ingest just before each boundary, so little is left after it
 SPIN_US = 20  # paced replay: the inference thread polls from this long before each boundary
 MODES = ("fast", "paced", "live")
 
@@ -173,15 +173,23 @@ class Loop:
         self.wall_ns = 0
         self.sensor_span_us = 0
         self.end_reason = ""
+        self._prepared = False
 
     # ---- public ---------------------------------------------------------------------------
 
     def stop(self) -> None:
         self._stop = True
 
+    def prepare(self) -> None:
+        """Compile (or load) every kernel and touch every buffer; ``run()`` does it if not
+        done yet. The first run on a machine compiles the numba kernels: tens of seconds."""
+        if not self._prepared:
+            self._warm_up()
+            self._prepared = True
+
     def run(self, on_idle: Callable[[], None] | None = None) -> LoopResult:
         """Run to the end of the source (or ``max_seconds``, or ``stop()``)."""
-        self._warm_up()
+        self.prepare()
         t0 = time.perf_counter_ns()
         with loop_mode():
             if self.workers == 2:
@@ -246,6 +254,7 @@ class Loop:
         t_stop = t_first + int(self.opts.max_seconds * 1e6) if self.opts.max_seconds else None
         slice_us, early_us = self.profile.latency.ingest_slice_us, self.early_us
         tail_us, budget_ns = self.tail_us, self.budget_ns
+        spin_ns = self.spin_us * 4000  # the ingest thread polls 4x longer: its wake sets b
         step, k, n_in_last = 0, 0, 0
         acc_src = acc_ing = early_ns = 0
         early_skip = False
@@ -294,9 +303,17 @@ class Loop:
                         nxt = min(nxt, b - early_us)
                     if b - tail_us > s_now:  # leave only the last few µs for after b
                         nxt = min(nxt, b - tail_us)
-                    dt = wall0 + (nxt - s0) * ns_per_us - clock()
-                    if dt > 0:
-                        time.sleep(dt * 1e-9)
+                    wake = wall0 + (nxt - s0) * ns_per_us
+                    if nxt == b and spin_ns:  # a timer wake-up is late by tens of µs here
+                        dt = wake - spin_ns - clock()
+                        if dt > 0:
+                            time.sleep(dt * 1e-9)
+                        while clock() < wake and not self._stop:
+                            time.sleep(0)
+                    else:
+                        dt = wake - clock()
+                        if dt > 0:
+                            time.sleep(dt * 1e-9)
                 continue
             # b is due: every event before it has been ingested.
             if paced:

@@ -410,10 +410,15 @@ class BackgroundSource:
         return min(upto, most)
 
     def _generate(self, t_lo: int, t_hi: int) -> int:
-        n, t = 0, t_lo
         b = self._burst_us
-        edges = [t_hi] if b is None else sorted({min(max(b[0], t_lo), t_hi),
-                                                 min(max(b[1], t_lo), t_hi), t_hi})
+        if b is None or t_hi <= b[0] or t_lo >= b[1]:  # one rate over the whole span
+            want = self._rate_at(t_lo) * (t_hi - t_lo) + self._carry
+            k = min(int(want), self.max_events)
+            self._carry = want - int(want)
+            return _background(self._bg, 0, t_lo, t_hi - t_lo, k, self.width, self.height,
+                               self._state) if k else 0
+        n, t = 0, t_lo
+        edges = sorted({min(max(b[0], t_lo), t_hi), min(max(b[1], t_lo), t_hi), t_hi})
         for edge in edges:
             if edge <= t:
                 continue
