@@ -24,8 +24,9 @@ undistorted normalised coordinates, so lens distortion is respected.
 
 Event density. A DVS edge makes events in proportion to the area it sweeps, and a shift changes
 how fast the object's image moves (a flight aimed nearer the optical axis barely moves in the
-image): the parallax-moved events have the right places but the original's counts, off by 20-50 %
-for a 2 cm shift of a dart. ``density=True`` rescales them: per 200 µs and per kind of edge
+image): the parallax-moved events have the right places but the original's counts: 17-54 % too
+many for a 2 cm shift of a dart towards the axis, 36-68 % for 4 cm (8 shots measured).
+``density=True`` rescales them: per 200 µs and per kind of edge
 (body/scene, tip/scene, tip/body), the ratio of the pixel area the outline sweeps after and
 before the move (computed from the geometry alone, ``swept_area``) multiplies the original's
 event count, by random thinning or by copies one pixel aside. The original's events stand for

@@ -1,6 +1,6 @@
 """Training datasets: recordings -> augmented, balanced filterbank tensors in compressed shards.
 
-    edge-ttc dataset --profile dart --recordings sims/dart --out data/dart --augment 5 --seed 0
+    edge-ttc dataset --profile dart --recordings sims/dart --out data/dart --augment 4 --seed 0
 
 The recordings are split 80/20 **by recording** (seeded; the split is written down), each
 training recording gets ``augment`` copies from the balancer (``augment.plan_variants``: a
@@ -66,7 +66,9 @@ class DatasetError(EdgeTTCError):
 class DatasetConfig:
     """How a dataset is made; every field is recorded in plan.json and summary.json."""
 
-    augment: int = 5  # augmented copies per training recording (the originals come too)
+    # augmented copies per training recording (the originals come too); 4 makes the dart
+    # reference (36 shots, 29 for training) ~5 600 training examples, the paper's ~6 000
+    augment: int = 4
     test_augment: int = 0  # ... per test recording
     seed: int = 0
     test_fraction: float = 0.2
@@ -107,7 +109,8 @@ class DatasetConfig:
                   isinstance(value, int) and not isinstance(value, bool) if kind is int else
                   isinstance(value, int | float) and not isinstance(value, bool))
             if not ok:
-                raise ConfigError(f"--set {key}: {value!r} is not a {kind.__name__}")
+                what = {bool: "true or false", int: "an integer", float: "a number"}[kind]
+                raise ConfigError(f"--set {key}: {value!r} is not {what}")
             changes[key] = float(value) if kind is float else value
         return dataclasses.replace(self, **changes)
 

@@ -191,7 +191,7 @@ def test_bad_input_is_one_line_at_the_cli(tmp_path, capsys, recordings):
     assert cli(["dataset", "--profile", "ball", "--recordings", str(recordings),
                 "--out", str(tmp_path / "d"), "--augment", "1", "--seed", "0",
                 "--set", "readout_stride=1.5"]) == 2
-    assert "not a int" in capsys.readouterr().err
+    assert "is not an integer" in capsys.readouterr().err
     with pytest.raises(DatasetError, match="not a dataset folder"):
         open_dataset(tmp_path)
 
