@@ -438,6 +438,9 @@ def augment(truth: GroundTruth, events: np.ndarray, aug: Augmentation, margin_px
     ``variant`` names the returned truth. Returns the events (sorted by time, a new
     ``EVENT_DTYPE`` array) and the transformed ground truth."""
     _check_events(events)
+    if aug.moves and not truth.camera_is_exact:
+        raise ConfigError(f"recording {truth.name!r}: its lens model has terms (p1, p2, k3) "
+                          "the augmentation does not model; moving its events would be wrong")
     if mask is None:
         mask = object_mask(truth, events, margin_px)
     elif mask.shape != (events.size,):

@@ -89,6 +89,7 @@ class GroundTruth:
     # -- geometry ----------------------------------------------------------------------------
     @cached_property
     def camera(self):
+        """The pinhole with radial k1, k2 distortion (the simulator's model)."""
         from edge_ttc.sim.camera import Camera
 
         try:
@@ -100,6 +101,13 @@ class GroundTruth:
         except (KeyError, TypeError, ValueError) as exc:
             raise LabelError(f"{self._where}: recording.json has no usable 'camera' "
                              f"({exc!r})") from None
+
+    @property
+    def camera_is_exact(self) -> bool:
+        """False when recording.json has lens terms ``camera`` leaves out (the tangential p1,
+        p2 and the k3 of an OpenCV model): fine for visibility, not for moving events."""
+        dist = self.meta.get("camera", {}).get("distortion", {}) or {}
+        return all(float(dist.get(k, 0.0)) == 0.0 for k in ("p1", "p2", "k3"))
 
     @cached_property
     def shape(self):

@@ -30,6 +30,7 @@ from edge_ttc.augment import (
     shift_impact,
     swept_area,
 )
+from edge_ttc.errors import ConfigError
 from edge_ttc.events import make_events
 from edge_ttc.labels import GroundTruth, labels_at, readout_times
 from edge_ttc.profiles import load_profile
@@ -398,3 +399,15 @@ def test_the_balancer_prefers_rotations_to_shifts():
 def test_the_balancer_is_deterministic():
     assert plan_variants(_bases(12), 3, seed=5) == plan_variants(_bases(12), 3, seed=5)
     assert plan_variants(_bases(12), 3, seed=5) != plan_variants(_bases(12), 3, seed=6)
+
+
+def test_a_lens_model_the_augmentation_does_not_have_is_refused():
+    truth = _static_ball(0.5)
+    cam = {**truth.meta["camera"], "distortion": {"model": "opencv", "k1": 0.01, "k2": 0.0,
+                                                  "p1": 0.001, "p2": 0.0, "k3": 0.0}}
+    odd = GroundTruth("odd", {**truth.meta, "camera": cam}, truth.t_us, truth.pos)
+    ev = make_events([30_000], [320], [240], [1])
+    assert not odd.camera_is_exact and truth.camera_is_exact
+    with pytest.raises(ConfigError, match="lens model"):
+        shift_impact(odd, ev, (0.01, 0.0))
+    assert augment(odd, ev, Augmentation(noise_hz=1.0))[0].size >= 1  # not moving: fine
