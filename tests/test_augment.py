@@ -10,6 +10,7 @@ mismatch and the pixels' random initial state stay on.
 
 from __future__ import annotations
 
+import json
 import os
 from functools import lru_cache
 
@@ -133,6 +134,7 @@ def matches(pairs) -> tuple[bool, dict]:
            "within_1px": float(np.mean(d <= 1.0)), "count_ratios": [round(r, 3) for r in ratios]}
     ok = (d.size >= 10 and fig["median_px"] <= 1.0 and fig["p90_px"] <= 2.0
           and all(abs(r - 1) <= 0.10 for r in ratios))
+    print(json.dumps({"match": ok, **fig}))  # the figures: pytest -s shows them
     return ok, fig
 
 
