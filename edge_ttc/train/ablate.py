@@ -5,7 +5,8 @@ Three variants, each with its own dataset, model and evaluation on the same test
     full             the profile as it is, augmented training set
     no_filterbank    the memoryless 2-channel representation (OFF/ON counts of the last 477 µs
                      before each readout, ``filterbank.representation = "bins477"``), augmented
-    no_augmentation  the profile's filterbank, the training recordings as they are (--augment 0)
+    no_augmentation  the profile's filterbank, the training recordings as they are (--augment 0,
+                     and no training-time symmetries either)
 
 Everything else (recordings, split seed, training preset, epochs) is the same. Each step skips
 when its output already exists, so an interrupted ablation resumes, and ``full`` can reuse an
@@ -15,6 +16,7 @@ variant / full, and the paper's ratios next to them.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -94,7 +96,12 @@ def _dataset(plan: AblationPlan, variant: str, profile_file: Path, data: Path,
            "--augment", str(augment), "--seed", str(plan.seed),
            "--workers", str(plan.workers), *plan.dataset_args]
     print(f"ablate: {variant}: {' '.join(cmd[2:])}", file=log, flush=True)
-    done = subprocess.run(cmd, stdout=log, stderr=log, check=False)
+    try:
+        log.fileno()
+        done = subprocess.run(cmd, stdout=log, stderr=log, check=False)
+    except (AttributeError, OSError, ValueError):  # a log without a file descriptor
+        done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        log.write(done.stdout + done.stderr)
     if done.returncode != 0:
         raise AblationError(f"{variant}: building the dataset failed (exit {done.returncode})")
 
@@ -109,6 +116,8 @@ def _train(plan: AblationPlan, variant: str, data: Path, ckpt: Path, log: TextIO
     cfg = preset(plan.preset or default_preset(plan.profile.name))
     if plan.overrides:
         cfg = apply_overrides(cfg, list(plan.overrides))
+    if variant == "no_augmentation":  # no event-level copies and no training-time symmetries
+        cfg = dataclasses.replace(cfg, symmetry="none")
     print(f"ablate: {variant}: training {ckpt}", file=log, flush=True)
     train(data, ckpt, None, cfg, resume=True, log=log,
           command=["edge-ttc", "ablate", variant])

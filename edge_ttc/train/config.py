@@ -21,6 +21,7 @@ from edge_ttc.errors import ConfigError
 
 SELECT = ("score", "loss")
 SYMMETRIES = ("none", "flip_x", "d4")
+INITS = ("kaiming", "torch")
 TAU_LOSSES = ("mse", "mse_rel")
 
 
@@ -56,6 +57,10 @@ class TrainConfig:
     val_fraction: float = 0.15  # of the training recordings (by recording), for model selection
     select: str = "score"  # best epoch by: "score" (the three validation errors) or "loss"
     seed: int = 0
+    # Initial weights: "kaiming" (He normal, zero biases: the input is sparse and small, and
+    # with torch's default uniform init the biases drown it, so the heads start nearly blind
+    # to the input and learn slowly) or "torch" (each layer's own default).
+    init: str = "kaiming"
     threads: int = 0  # torch intra-op threads per process; 0 = cores / processes
     workers: int = 1  # DataLoader worker processes that decompress shards ahead of the step
     max_minutes: float = 0.0  # stop after the epoch that crosses this wall time; 0 = no limit
@@ -71,6 +76,7 @@ class TrainConfig:
             (0 < self.val_fraction < 1, "val_fraction must be in (0, 1)"),
             (self.select in SELECT, f"select must be one of {list(SELECT)}"),
             (self.symmetry in SYMMETRIES, f"symmetry must be one of {list(SYMMETRIES)}"),
+            (self.init in INITS, f"init must be one of {list(INITS)}"),
             (self.tau_loss in TAU_LOSSES, f"tau_loss must be one of {list(TAU_LOSSES)}"),
             (self.tau_floor_s > 0, "tau_floor_s must be > 0"),
             (self.threads >= 0 and self.workers >= 0, "threads and workers must be >= 0"),

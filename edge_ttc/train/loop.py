@@ -94,6 +94,20 @@ def model_config(cfg: TrainConfig, profile) -> ModelConfig:
     return ModelConfig(in_channels=c, input_size=h, **dataclasses.asdict(cfg.model))
 
 
+def init_weights(model: TTCNet, how: str) -> TTCNet:
+    """He-normal weights and zero biases for every convolution and linear layer (the integer
+    stem included: its int8 rounding is per channel, so the scale of the weights is free)."""
+    if how == "torch":
+        return model
+    for m in model.modules():
+        weight = getattr(m, "weight", None)
+        if isinstance(weight, torch.nn.Parameter) and weight.dim() >= 2:
+            torch.nn.init.kaiming_normal_(weight, nonlinearity="relu")
+            if getattr(m, "bias", None) is not None:
+                torch.nn.init.zeros_(m.bias)
+    return model
+
+
 def loss_terms(outputs, tau, r_bin, theta_bin, cfg: TrainConfig, tau_unit_s: float):
     """(total loss, (τ term, R term, θ term)) for one batch."""
     tau_hat, r_logits, theta_logits = outputs
@@ -250,7 +264,8 @@ class Trainer:
         self._setup_process()
         self._setup_data()
         torch.manual_seed(cfg.seed)  # the initial weights are part of the seeded run
-        self.model = TTCNet(model_config(cfg, self.profile)).to(self.device)
+        self.model = init_weights(TTCNet(model_config(cfg, self.profile)), cfg.init)
+        self.model.to(self.device)
         self.tau_unit_s = self.model.config.tau_scale_s
         self.opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr,
                                     weight_decay=cfg.weight_decay)
@@ -316,10 +331,10 @@ class Trainer:
 
     def _meta(self, epoch: int) -> dict[str, Any]:
         h = self._header()
-        row = next((r for r in self.history if r["epoch"] == epoch), {})
+        row = next((r for r in self.history if r["epoch"] == epoch + 1), {})
         return {**{k: h[k] for k in ("dataset_hash", "data", "train_config", "split",
                                       "examples", "world_size", "device", "torch", "command")},
-                "epoch": epoch, "validation": {k: v for k, v in row.items()
+                "epoch": epoch + 1, "validation": {k: v for k, v in row.items()
                                                if k.startswith("val")}}
 
     # -- resume ----------------------------------------------------------------------------

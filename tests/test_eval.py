@@ -1,0 +1,141 @@
+"""Evaluation on recordings: the report's contract, the scoring plumbing (an oracle scores zero,
+a model off by one bin scores one bin), the smoother, ONNX = torch, plots, the CLI."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch", reason="torch is in the [train] extra")
+
+import train_util as U
+
+from edge_ttc.cli import main as cli
+from edge_ttc.labels import labels_at, load_truth, readout_times
+from edge_ttc.profiles import load_profile
+from edge_ttc.runtime.smoother import smooth_sequence
+from edge_ttc.train import evaluate as E
+
+CONTRACT = ("ttc_median_pct", "theta_err_deg", "r_err_mm", "by_ttc_interval", "smoothed",
+            "n_readouts", "n_recordings", "baseline")
+
+
+@pytest.fixture(scope="module")
+def report():
+    return E.evaluate(U.quick_model("dart"), U.heldout_recordings("dart"), "dart",
+                      log=_Null())
+
+
+def _oracle(rec, profile, theta_shift=0, tau_scale=1.0):
+    lab = labels_at(rec, readout_times(load_truth(rec), profile), profile)
+
+    def predict(x):
+        n = len(x)
+        assert n == lab["tau_s"].size
+        p_r = np.eye(4, dtype=np.float32)[lab["r_bin"]]
+        p_t = np.eye(12, dtype=np.float32)[(lab["theta_bin"] + theta_shift) % 12]
+        return lab["tau_s"] * tau_scale, p_r, p_t
+
+    return predict
+
+
+def test_report_holds_the_contract_keys_and_is_json(report, tmp_path):
+    for key in CONTRACT:
+        assert key in report, key
+    assert report["n_recordings"] == 2
+    assert report["n_readouts"] == sum(r["n_readouts"] for r in report["per_recording"])
+    assert [r["interval"] for r in report["by_ttc_interval"]] == [
+        "40-30ms", "30-20ms", "20-10ms", "10-0ms"]
+    assert sum(r["n"] for r in report["by_ttc_interval"]) <= report["n_readouts"]
+    sm = report["smoothed"]
+    assert [w["window"] for w in sm["windows"]] == ["T_start-30ms", "T_start-20ms",
+                                                    "T_start-10ms"]
+    assert {"theta_err_deg", "r_err_mm", "by_ttc_interval", "config"} <= set(sm)
+    base = report["baseline"]
+    assert {"ttc_median_pct", "theta_err_deg", "r_err_mm", "by_ttc_interval",
+            "coverage"} <= set(base)
+    for key in ("theta_err_paper", "r_err_paper"):
+        assert np.isfinite(report[key])
+    assert set(report["checks"]) == {"beats_paper", "smoothed_better_than_raw",
+                                     "cnn_better_than_baseline"}
+    E.write_report(report, tmp_path / "r.json")
+    back = json.loads((tmp_path / "r.json").read_text())
+    assert back["n_readouts"] == report["n_readouts"]
+    assert "| CNN |" in E.format_tables(report)
+
+
+def test_every_readout_from_the_first_events_to_the_impact_is_scored(report):
+    profile = load_profile("dart")
+    for rec, row in zip(E.list_recordings(U.heldout_recordings("dart")),
+                        report["per_recording"], strict=True):
+        truth = load_truth(rec)
+        times = readout_times(truth, profile)
+        assert row["n_readouts"] == times.size
+        assert times[0] > truth.t_first_event_us and times[-1] < truth.impact.t_us
+
+
+def test_an_oracle_scores_zero_and_one_bin_off_scores_one_bin():
+    profile = load_profile("dart")
+    rec = E.list_recordings(U.heldout_recordings("dart"))[0]
+    s = E.score_recording(rec, profile, _oracle(rec, profile), profile.smoother)
+    rep = E.build_report([s], profile, profile.smoother)
+    assert rep["ttc_median_pct"] == 0 and rep["theta_err_deg"] == 0 and rep["r_err_mm"] == 0
+    assert rep["smoothed"]["theta_err_deg"] == 0
+    s = E.score_recording(rec, profile, _oracle(rec, profile, theta_shift=1, tau_scale=1.2),
+                          profile.smoother)
+    rep = E.build_report([s], profile, profile.smoother)
+    assert rep["theta_err_deg"] == pytest.approx(30.0)
+    assert rep["theta_err_paper"] == pytest.approx(30.0 * np.mean(
+        (((s.theta + 1) % 12) - s.theta) ** 2))
+    assert rep["ttc_median_pct"] == pytest.approx(20.0)
+    post_r, post_t = smooth_sequence(s.p_r, s.p_theta, profile.smoother,
+                                     np.r_[True, np.zeros(s.t_us.size - 1, bool)])
+    assert np.array_equal(post_t, s.post_theta) and np.array_equal(post_r, s.post_r)
+
+
+def test_onnx_scores_equal_the_checkpoints_to_three_significant_digits(report, tmp_path):
+    pytest.importorskip("onnx", reason="export needs onnx")
+    onnx_path = tmp_path / "quick.onnx"
+    assert cli(["export", str(U.quick_model("dart")), "-o", str(onnx_path)]) == 0
+    rep = E.evaluate(onnx_path, U.heldout_recordings("dart"), "dart", log=_Null())
+    assert rep["model_kind"] == "onnx" and rep["n_readouts"] == report["n_readouts"]
+    for key in ("ttc_median_pct", "theta_err_deg", "r_err_mm"):
+        assert float(f"{rep[key]:.3g}") == float(f"{report[key]:.3g}"), key
+        assert float(f"{rep['smoothed'].get(key, 0):.3g}") == float(
+            f"{report['smoothed'].get(key, 0):.3g}")
+
+
+def test_cli_writes_report_and_plots(tmp_path, capsys):
+    out, figs = tmp_path / "eval.json", tmp_path / "figs"
+    assert cli(["eval", "--model", str(U.quick_model("dart")), "--recordings",
+                str(U.heldout_recordings("dart")), "--report", str(out), "--plots",
+                str(figs)]) == 0
+    assert "| looming baseline |" in capsys.readouterr().out
+    rep = json.loads(out.read_text())
+    assert rep["profile"] == "dart" and set(CONTRACT) <= set(rep)
+    for name in ("tau_pred_vs_true", "error_by_interval", "confusion_theta", "confusion_r",
+                 "posterior"):
+        png = rep["plots"][name]
+        with open(png, "rb") as fh:
+            assert fh.read(8) == b"\x89PNG\r\n\x1a\n", name
+
+
+def test_cli_refuses_a_model_for_another_profile(tmp_path, capsys):
+    assert cli(["eval", "--model", str(U.quick_model("dart")), "--recordings",
+                str(U.heldout_recordings("dart")), "--profile", "ball", "--report",
+                str(tmp_path / "x.json")]) == 2
+    err = capsys.readouterr().err
+    assert "differs" in err and "Traceback" not in err
+    assert cli(["eval", "--model", str(tmp_path / "none.pt"), "--recordings", str(tmp_path),
+                "--report", str(tmp_path / "x.json")]) == 2
+    assert "no such model" in capsys.readouterr().err
+
+
+class _Null:
+    def write(self, s):
+        return len(s)
+
+    def flush(self):
+        pass
