@@ -163,7 +163,10 @@ def make_plan(recordings: str | os.PathLike, profile: Profile, cfg: DatasetConfi
         try:
             truth = GroundTruth.from_folder(r)
             _check_geometry(truth, profile, r)
-            t = readout_times(truth, profile, cfg.readout_stride)
+            # A throw whose object never made an event (it flew past the field of view) has
+            # no readouts to learn from: it is left out and listed, not an error.
+            t = (np.empty(0, np.int64) if truth.t_first_event_us is None
+                 else readout_times(truth, profile, cfg.readout_stride))
         except LabelError as exc:
             raise DatasetError(str(exc)) from None
         truths[r.name], times[r.name] = truth, t
@@ -185,7 +188,8 @@ def make_plan(recordings: str | os.PathLike, profile: Profile, cfg: DatasetConfi
         "format": FORMAT + " plan",
         "recordings": str(Path(recordings).resolve()),
         "recording_sha256": digests,
-        "skipped": {n: "no readout between the first events and the impact" for n in empty},
+        "skipped": {n: "no readout between the object's first events (if any) and the impact"
+                    for n in empty},
         "profile": profile.to_dict(),
         "config": cfg.to_dict(),
         "splits": splits,
