@@ -114,7 +114,7 @@ def export_int8(args, profile, fp32_path: Path, x: np.ndarray) -> dict:
     from export.quantize import latency_ms, quantize_model
 
     dst = fp32_path.with_name(fp32_path.stem + ".int8.onnx")
-    tmp = dst.with_name(dst.name + ".part")
+    tmp = dst.with_name(fp32_path.stem + ".int8.part.onnx")  # evaluators go by the suffix
     try:
         quantize_model(fp32_path, tmp, _calibration_tensors(args, profile, x), args.layout)
         fp32 = ModelRunner(fp32_path, profile, threads=args.threads)
@@ -146,9 +146,9 @@ def _accuracy_change(fp32_path: Path, int8_path: Path, recordings, profile) -> d
     from edge_ttc.train.evaluate import evaluate_recordings
 
     keys = ("ttc_median_pct", "theta_err_deg", "r_err_mm")
-    out = {}
+    out: dict = {"recordings": str(recordings[0])}  # one folder of recordings is scored
     for name, path in (("fp32", fp32_path), ("int8", int8_path)):
-        rep = evaluate_recordings(str(path), recordings, profile)
+        rep = evaluate_recordings(str(path), recordings[0], profile)
         out[name] = {k: rep[k] for k in keys}
     return out
 

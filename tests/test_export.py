@@ -117,3 +117,22 @@ def test_bad_checkpoints_are_clear_errors(tmp_path):
     res = subprocess.run([sys.executable, "-m", "edge_ttc.cli", "export", str(tmp_path / "x.pt")],
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_int8_model_is_written_and_honours_the_contract(exported, tmp_path):
+    _, ckpt, _ = exported
+    out = tmp_path / "m.onnx"
+    res = subprocess.run([sys.executable, "-m", "edge_ttc.cli", "export", str(ckpt), "-o",
+                          str(out), "--int8", "--json"], capture_output=True, text=True,
+                         timeout=600)
+    assert res.returncode == 0, res.stderr
+    report = json.loads(res.stdout[res.stdout.index("{"):])
+    q = report["int8"]
+    assert q["path"] == str(tmp_path / "m.int8.onnx")
+    assert q["latency_ms"]["int8"]["p50"] > 0 and q["latency_ms"]["fp32"]["p50"] > 0
+    model = onnx.load(q["path"])
+    assert any(n.op_type == "QuantizeLinear" for n in model.graph.node)
+    assert {n.op_type for n in model.graph.node} >= {"MatMulInteger", "Softmax"}
+    runner = ModelRunner(q["path"], load_profile("dart"))
+    tau, _, p_theta = runner.run(np.zeros((1, 60, 60, 4, 20, 4), np.uint8))
+    assert np.isfinite(tau).all() and np.allclose(p_theta.sum(), 1.0, atol=1e-5)
