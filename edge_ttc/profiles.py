@@ -244,7 +244,9 @@ class LatencyConfig:
     serial on another (numba and onnxruntime release the GIL); ``1`` does everything in one.
     ``early_readout_us`` > 0 reads the filterbank out that long before each boundary and, at
     the boundary, requantises only the blocks that later events touched (same bytes, less on
-    the critical path). ``affinity`` optionally pins the two threads to these CPUs;
+    the critical path); the loop does so only while few events arrive in that time (at high
+    event rates a full readout at the boundary is cheaper). ``affinity`` optionally pins the
+    two threads to these CPUs;
     ``rt_priority`` > 0 runs them under SCHED_FIFO (what a dedicated robot computer would do;
     needs the privilege, else it is reported and the loop runs at normal priority).
     """

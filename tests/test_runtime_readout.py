@@ -107,11 +107,11 @@ def test_fast_replay_readouts_are_render_byte_for_byte(dart_recording, dart_mode
 
 
 def test_paced_replay_with_early_readout_and_background_is_exact(dart_recording, dart_model):
-    """Paced at the sensor clock, early readouts 400 µs ahead, 2 Mev/s added background: the
-    readouts that were made are render()'s; shed ones (a loaded machine) are simply absent."""
+    """Paced at the sensor clock, early readouts 400 µs ahead, 0.5 Mev/s added background:
+    the readouts that were made are render()'s; shed ones (a loaded machine) are absent."""
     profile = load_profile("dart")
     runner = ModelRunner(dart_model, profile)
-    src = open_source(str(dart_recording), profile, rate_mev_s=2.0, paced=True, seed=4)
+    src = open_source(str(dart_recording), profile, rate_mev_s=0.5, paced=True, seed=4)
     got, events, result = _loop_readouts(profile, runner, src, "paced", early_readout_us=400)
     _check_against_render(got, events, profile)
     s = result.summary

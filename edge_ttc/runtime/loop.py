@@ -6,7 +6,8 @@ they really run on two cores):
 
 - the **ingest thread** takes the source's events as they become due, feeds the filterbank,
   tracks object presence, and at b makes the readout into a free input slot (with
-  ``early_readout_us``: most of it before b, see ``readout.py``), then hands the slot over;
+  ``early_readout_us``: most of it before b, see ``readout.py``, while the event rate is
+  low enough for that to pay), then hands the slot over and only then advances the state;
 - the **inference thread** runs the model on the slot, updates the smoother and the alert
   policy, and sends ALERT / STATUS frames through the non-blocking serial link.
 
@@ -55,7 +56,7 @@ from edge_ttc.runtime import timing as T
 from edge_ttc.runtime.infer import BoundModel
 from edge_ttc.runtime.policy import NO_ALERT, AlertLog, AlertPolicy, Presence
 from edge_ttc.runtime.readout import EarlyReadout
-from edge_ttc.runtime.realtime import loop_mode, thread_setup
+from edge_ttc.runtime.realtime import SWITCH_INTERVAL_S, loop_mode, thread_setup
 from edge_ttc.runtime.smoother import BayesSmoother
 from edge_ttc.runtime.sources import warm_up as warm_sources
 from firmware_bridge.protocol import Alert
@@ -63,6 +64,7 @@ from firmware_bridge.protocol import Alert
 N_SLOTS = 3  # one being written, one waiting, one being inferred
 TAIL_US = 100  # paced replay: an ingest just before each boundary, so little is left after it
 SPIN_US = 20  # paced replay: the inference thread polls from this long before each boundary
+EARLY_MAX_LATE = 600  # early readout only while fewer events than this are expected after it
 MODES = ("fast", "paced", "live")
 
 
@@ -174,6 +176,7 @@ class Loop:
         self.sensor_span_us = 0
         self.end_reason = ""
         self._prepared = False
+        self._events_ema = 0.0  # in-crop events per readout window (decides early readouts)
 
     # ---- public ---------------------------------------------------------------------------
 
@@ -328,7 +331,7 @@ class Loop:
                                cur[K.N_IN] - n_in_last)
             n_in_last = cur[K.N_IN]
             acc_src = acc_ing = early_ns = 0
-            early_skip = False
+            early_skip = early is not None and not self._early_pays()
             step_start = clock()
             step += 1
             b += P
@@ -361,10 +364,12 @@ class Loop:
             self.shed_stale += 1
             self.last_trouble_step = step
             return k
+        self._events_ema += 0.1 * (n_events - self._events_ema)
         t0 = time.perf_counter_ns()
+        advanced = True
         if early is not None and early.active:
             early.finish(self.slots[k][0])
-            fb._readout(_SKIP)
+            advanced = False
             flags |= T.EARLY
             r[T.EARLY_NS] = early_ns
         else:
@@ -378,8 +383,17 @@ class Loop:
         r[T.HANDOFF_NS] = time.perf_counter_ns()
         if self.workers == 1:
             self._process(k)
-            return k
-        return self._publish(k)
+            nxt = k
+        else:
+            nxt = self._publish(k)
+        if not advanced:  # the slot is out: now advance (and fold) the state, off the path
+            fb._readout(_SKIP)
+        return nxt
+
+    def _early_pays(self) -> bool:
+        """Requantising a late block costs ~6x its share of a full readout (random access):
+        read out early only while few events arrive after the early readout."""
+        return self._events_ema * self.early_us / self.period <= EARLY_MAX_LATE
 
     def _publish(self, k: int) -> int:
         """Hand slot k to the inference thread; returns the slot to write next."""
@@ -537,7 +551,14 @@ class Loop:
             "presence": self.presence.state(),
             "policy": self.policy.state(),
             "smoother": self.smoother.state(),
-            "thread_setup": self.thread_setup,
+            "setup": {
+                "threads": self.thread_setup,
+                "onnxruntime_intra_op_threads": self.profile.model.threads,
+                "numba": "single-threaded nogil kernels (no parallel pool)",
+                "gc": "collected, frozen and disabled while the loop runs",
+                "switch_interval_s": SWITCH_INTERVAL_S,
+                "spin_us": self.spin_us, "tail_us": self.tail_us,
+            },
         }
         summary.update({
             "budget_ms": self.budget_ns / 1e6,
