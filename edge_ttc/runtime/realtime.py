@@ -1,8 +1,9 @@
 """Process and thread set-up for the real-time loop.
 
-- Thread counts pinned before the libraries start their pools: numba kernels here are
-  single-threaded (``NUMBA_NUM_THREADS=1``), onnxruntime gets ``[model] threads`` intra-op
-  threads and no spinning (model.session_options), OpenMP/BLAS pools 1.
+- Thread counts pinned: onnxruntime gets ``[model] threads`` intra-op threads and no
+  spinning (model.session_options); the numba kernels are single-threaded (``nogil``, never
+  ``parallel``), so numba's pool never starts (``NUMBA_NUM_THREADS=1`` is set for any that
+  would, when numba is not imported yet); OpenMP/BLAS pools 1.
 - The garbage collector is frozen after warm-up (``gc.freeze``: everything alive then is never
   scanned again) and disabled while the loop runs; nothing in the loop allocates arrays, so
   there is nothing for it to do there. Re-enabled afterwards.
