@@ -138,3 +138,23 @@ def test_on_a_simulated_ball_drop(tmp_path):
     rel = np.abs(tr.tau_s[tr.valid] - (t_imp - t_us[tr.valid]) * 1e-6) / (
         (t_imp - t_us[tr.valid]) * 1e-6)
     assert np.median(rel) < 0.8  # noisy, but an estimate of the right order
+
+
+def test_region_limits_what_the_baseline_sees():
+    """Evaluation gives the baseline the network's crop: a disc inside is measured as on the
+    whole sensor, one cut by the crop's edge is not measured, events outside do not count."""
+    cfg = B.BaselineConfig()
+    ang = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+
+    def disc(cu, cv, r=12):
+        x = np.rint(cu + r * np.cos(ang)).astype(int)
+        y = np.rint(cv + r * np.sin(ang)).astype(int)
+        return make_events(np.arange(ang.size), x, y, np.zeros(ang.size, np.uint8))
+
+    crop = (80, 0, 560, 480)
+    full = B.measure(disc(300, 200), (0, 0, 640, 480), cfg)
+    inside = B.measure(disc(300, 200), crop, cfg)
+    assert inside == pytest.approx(full) and 22 < full[0] < 26
+    assert np.isnan(B.measure(disc(85, 200), crop, cfg)[0])  # cut by the crop's left edge
+    assert np.isnan(B.measure(disc(40, 200), crop, cfg)[0])  # wholly outside: no events
+    assert not np.isnan(B.measure(disc(40, 200), (0, 0, 640, 480), cfg)[0])

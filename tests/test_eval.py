@@ -95,6 +95,33 @@ def test_an_oracle_scores_zero_and_one_bin_off_scores_one_bin():
     assert np.array_equal(post_t, s.post_theta) and np.array_equal(post_r, s.post_r)
 
 
+def test_smoother_overrides_and_the_fit_on_development_recordings():
+    from edge_ttc.errors import ConfigError
+
+    profile = load_profile("dart")
+    cfg = E.with_smoother_overrides(profile.smoother, ["forgetting=0.3",
+                                                      "smoother.likelihood_power=0.5"])
+    assert (cfg.forgetting, cfg.likelihood_power) == (0.3, 0.5)
+    with pytest.raises(ConfigError, match="unknown smoother key"):
+        E.with_smoother_overrides(profile.smoother, ["forget=1"])
+    # a network that flickers to the neighbouring θ bin on every third readout: smoothing
+    # with memory fixes what no memory cannot
+    rec = E.list_recordings(U.heldout_recordings("dart"))[0]
+    lab = labels_at(rec, readout_times(load_truth(rec), profile), profile)
+    n = lab["tau_s"].size
+    flicker = (lab["theta_bin"] + (np.arange(n) % 3 == 0)) % 12
+    p_t = np.full((n, 12), 0.02, np.float32)
+    p_t[np.arange(n), lab["theta_bin"]] = 0.45
+    p_t[np.arange(n), flicker] = 0.5
+    p_r = np.eye(4, dtype=np.float32)[lab["r_bin"]]
+    s = E.score_recording(rec, profile, lambda x: (lab["tau_s"], p_r, p_t), profile.smoother)
+    fit = E.fit_smoother([s], profile, profile.smoother)
+    assert fit["raw"]["theta_err_deg"] == pytest.approx(30.0 * np.mean(np.arange(n) % 3 == 0))
+    best = min(fit["grid"], key=lambda r: r["score"])
+    assert best["theta_err_deg"] < fit["raw"]["theta_err_deg"] and best["forgetting"] < 1.0
+    assert fit["best"]["forgetting"] == best["forgetting"]
+
+
 def test_onnx_scores_equal_the_checkpoints_to_three_significant_digits(report, tmp_path):
     pytest.importorskip("onnx", reason="export needs onnx")
     onnx_path = tmp_path / "quick.onnx"

@@ -1,6 +1,7 @@
 """The classical looming baseline the paper tried (§IV-D): a non-learned row for every table.
 
-Per readout, from the events of the last readout period:
+Per readout, from the events of the last readout period inside the region the network sees
+(evaluation passes the profile's crop, so both estimators get the same pixels):
 
 1. **object events**: events with at least ``min_support`` other events in their 3×3
    neighbourhood within the window (isolated background activity and hot pixels have none);
@@ -120,18 +121,22 @@ def supported(x: np.ndarray, y: np.ndarray, width: int, height: int, min_support
     return box[y - y0 + 1, x - x0 + 1] - own >= min_support
 
 
-def measure(events: np.ndarray, width: int, height: int, cfg: BaselineConfig):
-    """(d px, u, v, n object events) for one window of events; NaNs when there is no object."""
+def measure(events: np.ndarray, region: tuple[int, int, int, int], cfg: BaselineConfig):
+    """(d px, u, v, n object events) for one window of events inside ``region`` (u0, v0, u1,
+    v1; exclusive ends); NaNs when there is no object or its hull touches the region's edge."""
+    u0, v0, u1, v1 = region
     x = events["x"].astype(np.int64)
     y = events["y"].astype(np.int64)
-    keep = supported(x, y, width, height, cfg.min_support)
+    inside = (x >= u0) & (x < u1) & (y >= v0) & (y < v1)
+    x, y = x[inside], y[inside]
+    keep = supported(x, y, u1 - u0, v1 - v0, cfg.min_support)
     n = int(keep.sum())
     if n < cfg.min_events:
         return np.nan, np.nan, np.nan, n
     hull = monotone_chain(row_extremes(x[keep], y[keep]))
-    if (hull.min(axis=0) <= 0).any() or hull[:, 0].max() >= width - 1 or \
-            hull[:, 1].max() >= height - 1:
-        return np.nan, np.nan, np.nan, n  # cut by the sensor's edge: the size is not its own
+    lo, hi = hull.min(axis=0), hull.max(axis=0)
+    if lo[0] <= u0 or lo[1] <= v0 or hi[0] >= u1 - 1 or hi[1] >= v1 - 1:
+        return np.nan, np.nan, np.nan, n  # cut by the edge: the size is not the object's
     area, cu, cv = polygon_area_centroid(hull)
     return 2.0 * np.sqrt(area / np.pi), cu, cv, n
 
@@ -144,9 +149,12 @@ def _line(t: np.ndarray, v: np.ndarray) -> tuple[float, float]:
 
 def track(events: np.ndarray, t_us: np.ndarray, camera: dict, diameter_m: float,
           readout_period_us: int, cfg: BaselineConfig | None = None,
-          r_edges_m=R_EDGES_M) -> BaselineTrack:
-    """Measurements and estimates at each readout time ``t_us`` (events with t < t_us)."""
+          r_edges_m=R_EDGES_M, region: tuple[int, int, int, int] | None = None
+          ) -> BaselineTrack:
+    """Measurements and estimates at each readout time ``t_us`` (events with t < t_us), from
+    the events inside ``region`` (sensor pixels u0, v0, u1, v1; default the whole sensor)."""
     cfg = cfg or BaselineConfig()
+    region = region or (0, 0, int(camera["width"]), int(camera["height"]))
     window = cfg.window_us or readout_period_us
     t_us = np.asarray(t_us, np.int64)
     n = t_us.size
@@ -155,8 +163,7 @@ def track(events: np.ndarray, t_us: np.ndarray, camera: dict, diameter_m: float,
     lo = np.searchsorted(ev_t, t_us - window, side="left")
     hi = np.searchsorted(ev_t, t_us, side="left")
     for k in range(n):
-        d[k], u[k], v[k], cnt[k] = measure(events[lo[k]:hi[k]], camera["width"],
-                                           camera["height"], cfg)
+        d[k], u[k], v[k], cnt[k] = measure(events[lo[k]:hi[k]], region, cfg)
     est = _estimates(t_us, d, u, v, camera, diameter_m, cfg)
     tau, xm, ym = _carry_forward(t_us, *est)
     rb = np.full(n, -1, np.int64)

@@ -19,6 +19,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report", required=True, help="JSON report to write")
     parser.add_argument("--plots", help="folder for the figures (PNG)")
     parser.add_argument("--batch", type=int, default=64, help="readouts per model call")
+    parser.add_argument("--smoother", action="append", default=[], metavar="KEY=VALUE",
+                        help="override the profile's [smoother], e.g. forgetting=0.2 "
+                             "(repeatable)")
+    parser.add_argument("--fit-smoother", action="store_true",
+                        help="grid-search the smoother's forgetting and likelihood power on "
+                             "these recordings and report with the best (development "
+                             "recordings only: never fit on the test set)")
     parser.add_argument("--quiet", action="store_true", help="do not print the tables")
 
 
@@ -31,9 +38,14 @@ def run(args) -> int:
     if args.batch < 1:
         raise ConfigError(f"--batch must be >= 1, got {args.batch}")
     report = evaluate(args.model, args.recordings, args.profile, plots=args.plots,
-                      batch=args.batch)
+                      batch=args.batch, smoother_overrides=args.smoother,
+                      fit=args.fit_smoother)
     write_report(report, args.report)
     if not args.quiet:
         print(format_tables(report))
+        if "smoother_fit" in report:
+            best = report["smoother_fit"]["best"]
+            print(f"best smoother on these recordings: forgetting {best['forgetting']}, "
+                  f"likelihood_power {best['likelihood_power']}")
     print(f"eval: wrote {args.report}", file=sys.stderr)
     return 0

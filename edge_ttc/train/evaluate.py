@@ -199,7 +199,7 @@ def score_recording(rec: Path, profile, predict, smoother_cfg,
                     baseline_cfg: B.BaselineConfig | None = None, timing=None) -> Scored:
     from edge_ttc.events import read_events
     from edge_ttc.filterbank import render
-    from edge_ttc.labels import labels_at, load_truth, readout_times
+    from edge_ttc.labels import crop_region, labels_at, load_truth, readout_times
     from edge_ttc.runtime.smoother import smooth_sequence
 
     timing = timing if timing is not None else {}
@@ -221,7 +221,8 @@ def score_recording(rec: Path, profile, predict, smoother_cfg,
     post_r, post_theta = smooth_sequence(p_r, p_theta, smoother_cfg, resets)
     meta = truth.meta
     base = B.track(events, t_us, meta["camera"], float(meta["object"]["diameter_m"]),
-                   profile.filterbank.readout_period_us, baseline_cfg)
+                   profile.filterbank.readout_period_us, baseline_cfg,
+                   region=crop_region(profile))
     t3 = time.perf_counter()
     for key, dt in (("render_s", t1 - t0), ("model_s", t2 - t1), ("baseline_s", t3 - t2)):
         timing[key] = timing.get(key, 0.0) + dt
@@ -248,7 +249,8 @@ def _metrics(tau, tau_hat, r, r_hat, th, th_hat, intervals, mask=None) -> dict[s
 
 def smoothed_windows(scored: list[Scored], windows_ms) -> list[dict[str, Any]]:
     """Posterior after integrating T_start → τ = w (one estimate per recording and window),
-    next to the raw network output at the same readout."""
+    next to the raw network output at that same readout and the raw outputs' mean error over
+    the window (what a reader without the smoother would have seen meanwhile)."""
     rows = []
     for w in windows_ms:
         picks = []
@@ -264,10 +266,21 @@ def smoothed_windows(scored: list[Scored], windows_ms) -> list[dict[str, Any]]:
         raw = core_metrics(np.ones(r.size), None, r,
                            np.array([s.p_r[k].argmax() for s, k in picks], np.int64), th,
                            np.array([s.p_theta[k].argmax() for s, k in picks], np.int64))
+        within = [np.arange(k + 1) for _, k in picks]  # every readout of the window
+        wr = np.concatenate([s.r[i] for (s, _), i in zip(picks, within, strict=True)] or [[]])
+        wth = np.concatenate([s.theta[i] for (s, _), i in zip(picks, within, strict=True)]
+                             or [[]])
+        mean = core_metrics(np.ones(wr.size), None, wr.astype(np.int64), np.concatenate(
+            [s.p_r[i].argmax(1) for (s, _), i in zip(picks, within, strict=True)] or [[]]
+        ).astype(np.int64), wth.astype(np.int64), np.concatenate(
+            [s.p_theta[i].argmax(1) for (s, _), i in zip(picks, within, strict=True)] or [[]]
+        ).astype(np.int64))
         rows.append({"window": f"T_start-{w:g}ms", "end_ms": w, "n_recordings": len(picks),
                      "theta_err_deg": sm["theta_err_deg"], "r_err_mm": sm["r_err_mm"],
                      "theta_err_paper": sm["theta_err_paper"], "r_err_paper": sm["r_err_paper"],
-                     "raw_theta_err_deg": raw["theta_err_deg"], "raw_r_err_mm": raw["r_err_mm"]})
+                     "raw_theta_err_deg": raw["theta_err_deg"], "raw_r_err_mm": raw["r_err_mm"],
+                     "raw_window_mean_theta_err_deg": mean["theta_err_deg"],
+                     "raw_window_mean_r_err_mm": mean["r_err_mm"]})
     return rows
 
 
@@ -298,7 +311,8 @@ def build_report(scored: list[Scored], profile, smoother_cfg) -> dict[str, Any]:
     valid = np.concatenate([t.valid for t in bt])
     base = _metrics(tau, b_tau, r, b_r, th, b_th, intervals)
     base.update({
-        "method": "convex hull of density-filtered events -> effective diameter d, "
+        "method": "events inside the network's crop; convex hull of density-filtered events "
+                  "-> effective diameter d, "
                   "tau = (1/d)/(-d(1/d)/dt) over a line fit, impact point from the hull "
                   "centroid in metres (Z = f*D/d with the object's diameter D) extrapolated to "
                   "the impact time; no estimate yet counts as tau=0, R bin 0, theta bin 0",
@@ -354,15 +368,82 @@ def _per_recording(s: Scored) -> dict[str, Any]:
                                "theta_bin": int(s.post_theta[-1].argmax())}}
 
 
+# The grid ``fit_smoother`` searches: forgetting ε and likelihood power β (temperature).
+FIT_FORGETTING = (0.0, 0.02, 0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0)
+FIT_POWER = (0.1, 0.2, 0.35, 0.5, 0.75, 1.0)
+
+
+def with_smoother_overrides(cfg, items: list[str]):
+    """``["forgetting=0.2", "likelihood_power=0.5"]`` over a SmootherConfig (typed, checked)."""
+    import dataclasses
+
+    from edge_ttc.errors import ConfigError
+    from edge_ttc.profiles import parse_override
+
+    known = {f.name for f in dataclasses.fields(cfg)}
+    changes = {}
+    for item in items:
+        key, value = parse_override(item)
+        key = key.removeprefix("smoother.")
+        if key not in known:
+            raise ConfigError(f"unknown smoother key {key!r}; known: {sorted(known)}")
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"smoother {key} must be a number, got {value!r}")
+        changes[key] = float(value)
+    return dataclasses.replace(cfg, **changes)
+
+
+def resmooth(scored: list[Scored], cfg) -> None:
+    """Recompute every recording's posteriors with another smoother configuration."""
+    from edge_ttc.runtime.smoother import smooth_sequence
+
+    for s in scored:
+        resets = np.zeros(s.t_us.size, bool)
+        resets[0] = True
+        s.post_r, s.post_theta = smooth_sequence(s.p_r, s.p_theta, cfg, resets)
+
+
+def fit_smoother(scored: list[Scored], profile, base_cfg) -> dict[str, Any]:
+    """Grid search of (forgetting, likelihood_power) for the lowest smoothed error over every
+    readout (θ and R, each in units of the paper's figure). Meant for development recordings,
+    never the test set; the scored posteriors are left as the best setting makes them."""
+    import dataclasses
+
+    ref = paper_targets(profile.name)
+    r, th = _cat(scored, "r"), _cat(scored, "theta")
+    rows = []
+    for eps in FIT_FORGETTING:
+        for beta in FIT_POWER:
+            cfg = dataclasses.replace(base_cfg, forgetting=eps, likelihood_power=beta)
+            resmooth(scored, cfg)
+            m = core_metrics(r, None, r, _cat(scored, "post_r").argmax(1), th,
+                             _cat(scored, "post_theta").argmax(1))
+            rows.append({"forgetting": eps, "likelihood_power": beta,
+                         "theta_err_deg": m["theta_err_deg"], "r_err_mm": m["r_err_mm"],
+                         "score": m["theta_err_deg"] / ref["theta_err_deg"]
+                         + m["r_err_mm"] / ref["r_err_mm"]})
+    best = min(rows, key=lambda row: row["score"])
+    cfg = dataclasses.replace(base_cfg, forgetting=best["forgetting"],
+                              likelihood_power=best["likelihood_power"])
+    resmooth(scored, cfg)
+    return {"best": dataclasses.asdict(cfg), "grid": rows,
+            "raw": {k: core_metrics(r, None, r, _cat(scored, "p_r").argmax(1), th,
+                                    _cat(scored, "p_theta").argmax(1))[k]
+                    for k in ("theta_err_deg", "r_err_mm")}}
+
+
 def evaluate(model: str | os.PathLike | None, recordings: str | os.PathLike, profile=None,
              plots: str | os.PathLike | None = None, batch: int = 64,
              baseline_cfg: B.BaselineConfig | None = None, log: TextIO | None = None,
-             smoother_cfg=None) -> dict[str, Any]:
+             smoother_cfg=None, smoother_overrides: list[str] | None = None,
+             fit: bool = False) -> dict[str, Any]:
     """Score ``model`` (a checkpoint, an .onnx file, or None for the profile's bundled model) on
-    every recording under ``recordings``; return the report (and write plots)."""
+    every recording under ``recordings``; return the report (and write plots). The smoother is
+    the profile's ``[smoother]`` unless overridden; ``fit`` searches it (development data)."""
     log = log or sys.stderr
     predict, prof = open_model(model, profile, batch)
-    smoother_cfg = smoother_cfg or prof.smoother
+    smoother_cfg = with_smoother_overrides(smoother_cfg or prof.smoother,
+                                           smoother_overrides or [])
     recs = list_recordings(recordings)
     timing: dict[str, float] = {}
     scored = []
@@ -371,7 +452,14 @@ def evaluate(model: str | os.PathLike | None, recordings: str | os.PathLike, pro
         scored.append(score_recording(rec, prof, predict, smoother_cfg, baseline_cfg, timing))
         print(f"\reval [{i + 1}/{len(recs)}] {rec.name}", end="", file=log, flush=True)
     print(file=log)
+    fitted = None
+    if fit:
+        fitted = fit_smoother(scored, prof, smoother_cfg)
+        smoother_cfg = with_smoother_overrides(
+            smoother_cfg, [f"{k}={v}" for k, v in fitted["best"].items()])
     report = build_report(scored, prof, smoother_cfg)
+    if fitted:
+        report["smoother_fit"] = fitted
     report.update({
         "model": str(predict.path), "model_kind": predict.kind, "model_sha256": predict.sha256,
         "training_dataset_hash": predict.dataset_hash, "recordings": str(recordings),
@@ -421,12 +509,17 @@ def format_tables(report: dict[str, Any]) -> str:
                      f"{c['theta_err_deg']:.2f} | {c['r_err_mm']:.2f} | {s['theta_err_deg']:.2f} "
                      f"| {s['r_err_mm']:.2f} | {bb['ttc_median_pct']:.2f} | "
                      f"{bb['theta_err_deg']:.2f} | {bb['r_err_mm']:.2f} |")
-    lines += ["", "| smoother window | recordings | θ ° (raw) | θ ° smoothed | R mm (raw) "
-                  "| R mm smoothed |", "|---|---|---|---|---|---|"]
+    lines += ["", "| smoother window | recordings | θ ° raw, window mean | θ ° raw at end | "
+                  "θ ° smoothed | R mm raw, window mean | R mm raw at end | R mm smoothed |",
+              "|---|---|---|---|---|---|---|---|"]
     for w in sm["windows"]:
-        lines.append(f"| {w['window']} | {w['n_recordings']} | {w['raw_theta_err_deg']:.2f} | "
-                     f"{w['theta_err_deg']:.2f} | {w['raw_r_err_mm']:.2f} | "
-                     f"{w['r_err_mm']:.2f} |")
+        lines.append(f"| {w['window']} | {w['n_recordings']} | "
+                     f"{w['raw_window_mean_theta_err_deg']:.2f} | {w['raw_theta_err_deg']:.2f} | "
+                     f"{w['theta_err_deg']:.2f} | {w['raw_window_mean_r_err_mm']:.2f} | "
+                     f"{w['raw_r_err_mm']:.2f} | {w['r_err_mm']:.2f} |")
+    cfg = sm["config"]
+    lines += ["", f"smoother: forgetting {cfg.get('forgetting')}, likelihood power "
+                  f"{cfg.get('likelihood_power')}, floor {cfg.get('floor')}"]
     return "\n".join(lines)
 
 

@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+COLOURS = {"CNN": "tab:blue", "CNN + smoother": "tab:orange", "baseline": "tab:gray"}
+
 
 def _plt():
     import matplotlib
@@ -76,14 +78,14 @@ def _interval_bars(report, path: Path) -> Path:
         width = 0.8 / max(len(series), 1)
         for i, (name, r) in enumerate(series):
             ax.bar(x + (i - (len(series) - 1) / 2) * width, [v[key] for v in r], width,
-                   label=name)
+                   label=name, color=COLOURS[name])
         ref = report["paper"].get(key)
         if ref is not None:
             ax.axhline(ref, color="black", ls="--", lw=1, label="paper (all τ)")
         ax.set_xticks(x, labels)
         ax.set_xlabel("τ interval")
         ax.set_title(title)
-    axes[0].legend(fontsize=8)
+    axes[1].legend(fontsize=8)  # the θ panel has all three series
     fig.suptitle(f"{report['profile']}: errors per time-to-collision interval")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
