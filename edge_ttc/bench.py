@@ -19,6 +19,7 @@ HELP = "run a benchmark (filterbank, ...) and print its figures"
 BENCHMARKS: dict[str, str] = {
     "decode": "edge_ttc.events.bench",
     "filterbank": "edge_ttc.filterbank.bench",
+    "inference": "export.bench",
 }
 
 

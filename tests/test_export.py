@@ -136,3 +136,14 @@ def test_int8_model_is_written_and_honours_the_contract(exported, tmp_path):
     runner = ModelRunner(q["path"], load_profile("dart"))
     tau, _, p_theta = runner.run(np.zeros((1, 60, 60, 4, 20, 4), np.uint8))
     assert np.isfinite(tau).all() and np.allclose(p_theta.sum(), 1.0, atol=1e-5)
+
+
+def test_inference_bench_runs_every_case():
+    import argparse
+
+    from export.bench import run
+
+    result = run(argparse.Namespace(checkpoint=None, profile="dart", repeat=5))
+    assert set(result["cases"]) == {f"{k}_{t}t" for k in ("torch_eager", "ort_fp32", "ort_int8")
+                                    for t in (1, 2)}
+    assert all(c["p50"] > 0 for c in result["cases"].values())
