@@ -204,3 +204,13 @@ def test_demo_without_a_model_says_what_is_missing():
     res = RU.edge_ttc("demo", "--set", "model.file=models/absent.onnx")
     assert res.returncode == 2 and "Traceback" not in res.stderr
     assert "models/absent.onnx" in res.stderr and "--model" in res.stderr
+
+
+def test_demo_with_the_bundled_model():
+    """The README's first command, as is."""
+    if not (REPO / "profiles" / "models" / "dart.onnx").is_file():
+        pytest.skip("no bundled dart model (profiles/models/dart.onnx) in this tree")
+    res = RU.edge_ttc("demo", timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert "profiles/models/dart.onnx" in res.stdout and "robot: HELLO  schema ok" in res.stdout
+    assert "0 malformed, 0 lost" in res.stdout and "latency (ms, p50/p99)" in res.stdout
