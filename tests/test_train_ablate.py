@@ -72,6 +72,12 @@ def test_reduced_ablation_end_to_end(tmp_path, capsys):
     noaug = json.loads((out / "no_augmentation" / "data" / "summary.json").read_text())
     full = json.loads((out / "full" / "data" / "summary.json").read_text())
     assert noaug["examples"]["train"] < full["examples"]["train"]
+    # equal steps: fewer examples, more epochs; and no training-time symmetries
+    logs = {v: json.loads((out / v / "model.metrics.json").read_text())
+            for v in ("full", "no_augmentation")}
+    assert logs["no_augmentation"]["train_config"]["epochs"] > logs["full"]["train_config"][
+        "epochs"]
+    assert logs["no_augmentation"]["train_config"]["symmetry"] == "none"
     # a second run reuses everything it finds
     assert cli(args) == 0
     assert "exists, kept" in capsys.readouterr().err

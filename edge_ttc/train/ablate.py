@@ -8,7 +8,9 @@ Three variants, each with its own dataset, model and evaluation on the same test
     no_augmentation  the profile's filterbank, the training recordings as they are (--augment 0,
                      and no training-time symmetries either)
 
-Everything else (recordings, split seed, training preset, epochs) is the same. Each step skips
+Everything else (recordings, split seed, training preset) is the same; without augmentation
+the training set is several times smaller, so that variant trains for as many optimizer steps
+as the full model (more epochs), not for as many epochs (``equal_steps``). Each step skips
 when its output already exists, so an interrupted ablation resumes, and ``full`` can reuse an
 already trained default model (``full_model``). The summary holds every metric, the ratios
 variant / full, and the paper's ratios next to them.
@@ -32,6 +34,7 @@ VARIANTS = ("full", "no_filterbank", "no_augmentation")
 RATIO_KEYS = ("r_err_mm", "theta_err_deg", "ttc_median_pct")
 REFERENCE_BURST_EVENTS = 24  # the profiles' reference burst (filterbank.quantise.burst_scales)
 BINS_US = 477
+MAX_EPOCHS = 400  # bound on the no-augmentation run's epochs under equal_steps
 
 
 class AblationError(EdgeTTCError):
@@ -52,6 +55,7 @@ class AblationPlan:
     workers: int = 1
     full_model: Path | None = None
     dataset_args: tuple[str, ...] = field(default_factory=tuple)
+    equal_steps: bool = True  # no_augmentation trains as many steps as full, not as many epochs
 
 
 def bins_scale(profile) -> float:
@@ -106,7 +110,12 @@ def _dataset(plan: AblationPlan, variant: str, profile_file: Path, data: Path,
         raise AblationError(f"{variant}: building the dataset failed (exit {done.returncode})")
 
 
-def _train(plan: AblationPlan, variant: str, data: Path, ckpt: Path, log: TextIO) -> None:
+def _train_examples(data: Path) -> int:
+    return int(json.loads((data / "summary.json").read_text())["examples"]["train"])
+
+
+def _train(plan: AblationPlan, variant: str, data: Path, ckpt: Path, log: TextIO,
+           steps_like: Path | None = None) -> None:
     from edge_ttc.train.config import apply_overrides, default_preset, preset
     from edge_ttc.train.loop import is_complete, train
 
@@ -118,6 +127,12 @@ def _train(plan: AblationPlan, variant: str, data: Path, ckpt: Path, log: TextIO
         cfg = apply_overrides(cfg, list(plan.overrides))
     if variant == "no_augmentation":  # no event-level copies and no training-time symmetries
         cfg = dataclasses.replace(cfg, symmetry="none")
+        if steps_like is not None:  # as many optimizer steps as the full model had
+            scale = _train_examples(steps_like) / max(_train_examples(data), 1)
+            epochs = min(max(round(cfg.epochs * scale), cfg.epochs), MAX_EPOCHS)
+            print(f"ablate: {variant}: {epochs} epochs, the full model's steps on "
+                  f"{scale:.1f}x fewer examples", file=log)
+            cfg = dataclasses.replace(cfg, epochs=epochs)
     print(f"ablate: {variant}: training {ckpt}", file=log, flush=True)
     train(data, ckpt, None, cfg, resume=True, log=log,
           command=["edge-ttc", "ablate", variant])
@@ -151,7 +166,16 @@ def run_ablation(plan: AblationPlan, log: TextIO | None = None) -> dict[str, Any
         else:
             data = folder / "data"
             _dataset(plan, variant, profile_file, data, log)
-            _train(plan, variant, data, ckpt, log)
+            like = plan.out / "full" / "data"
+            if variant == "no_augmentation" and plan.equal_steps:
+                if not (like / "summary.json").is_file():  # full not built here: count its data
+                    like.parent.mkdir(exist_ok=True)
+                    full_profile = like.parent / "profile.toml"
+                    full_profile.write_text(profile_toml(plan.profile))
+                    _dataset(plan, "full", full_profile, like, log)
+                _train(plan, variant, data, ckpt, log, steps_like=like)
+            else:
+                _train(plan, variant, data, ckpt, log)
         rep = _evaluate(plan, variant, ckpt, folder / "eval.json", log)
         results[variant] = {"model": str(ckpt), "report": str(folder / "eval.json"),
                             **{k: rep[k] for k in RATIO_KEYS},

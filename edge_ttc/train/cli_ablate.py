@@ -33,6 +33,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated subset of full,no_filterbank,no_augmentation")
     parser.add_argument("--full-model", help="an already trained checkpoint to score as 'full' "
                                              "(instead of training one)")
+    parser.add_argument("--equal-epochs", action="store_true",
+                        help="train no_augmentation for as many epochs as full (default: as "
+                             "many optimizer steps)")
     parser.add_argument("--dataset-arg", dest="dataset_args", action="append", default=[],
                         metavar="ARG", help="extra argument passed to edge-ttc dataset "
                                             "(repeatable)")
@@ -58,7 +61,7 @@ def run(args) -> int:
         test_recordings=Path(args.test), out=Path(args.out), augment=args.augment,
         seed=args.seed, preset=name, overrides=tuple(args.overrides), variants=variants,
         workers=args.workers, full_model=Path(args.full_model) if args.full_model else None,
-        dataset_args=tuple(args.dataset_args))
+        dataset_args=tuple(args.dataset_args), equal_steps=not args.equal_epochs)
     summary = run_ablation(plan)
     print(format_summary(summary))
     print(f"ablate: wrote {Path(args.out) / 'ablation.json'}")

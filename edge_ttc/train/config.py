@@ -94,12 +94,21 @@ class TrainConfig:
         return _build(cls, d, where)
 
 
+# Measured on validation recordings (never the test set), on this 2-core CPU: with the
+# paper's lr 1e-4 the network had learned about half as much after 3 epochs as with 1e-3
+# (theta 63 deg vs 52 deg), too slow for a 45-minute budget, so the presets use 1e-3 with a
+# cosine decay; the relative τ error (floor 10 ms, weight 0.3) brought the validation median
+# τ error from an oscillating 28-46 % to a steady 24 % by epoch 5; "d4" makes each recording
+# count eightfold (exact for the ball; bends the dart's 8 mm drop sideways).
+_CPU = {"lr": 1e-3, "lr_final_fraction": 0.05, "symmetry": "d4", "tau_loss": "mse_rel",
+        "tau_floor_s": 0.01, "w_tau": 0.3, "max_minutes": 45.0}
+
 PRESETS: dict[str, TrainConfig] = {
-    # ~5 800 training examples (the dataset issue's dart reference), 1 ms readouts.
-    "dart": TrainConfig(epochs=12, lr=1e-4, max_minutes=45.0),
-    # ~18 000 examples at 3 ms readouts; τ reaches 0.35 s, hence the larger τ unit.
-    "ball": TrainConfig(epochs=5, lr=1e-4, max_minutes=45.0,
-                        model=ModelOverrides(tau_scale_s=0.2)),
+    # ~19 000 training examples (1 000 shots, every 3rd readout, one augmented copy each).
+    "dart": TrainConfig(epochs=8, **_CPU),
+    # ~7 800 examples (200 drops, every 4th 3 ms readout, one augmented copy each); τ reaches
+    # 0.35 s, hence the larger τ unit.
+    "ball": TrainConfig(epochs=14, **_CPU, model=ModelOverrides(tau_scale_s=0.2)),
     # CI: a narrow network and a small batch so a few hundred examples train in seconds.
     "quick": TrainConfig(epochs=4, batch_size=32, lr=1e-3, val_fraction=0.25, workers=0,
                          max_minutes=1.5,
