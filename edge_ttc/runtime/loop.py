@@ -64,7 +64,7 @@ from firmware_bridge.protocol import Alert
 N_SLOTS = 3  # one being written, one waiting, one being inferred
 TAIL_US = 100  # paced replay: an ingest just before each boundary, so little is left after it
 SPIN_US = 20  # paced replay: the inference thread polls from this long before each boundary
-EARLY_MAX_LATE = 600  # early readout only while fewer events than this are expected after it
+EARLY_MAX_LATE = 2000  # early readout only while fewer events than this are expected after it
 MODES = ("fast", "paced", "live")
 
 
