@@ -34,6 +34,7 @@ class ModelOverrides:
     head_channels: int = 32
     hidden: int = 64
     tau_scale_s: float = 0.05
+    coord_channels: int = 0
 
 
 @dataclass(frozen=True)

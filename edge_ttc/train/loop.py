@@ -105,6 +105,11 @@ def init_weights(model: TTCNet, how: str) -> TTCNet:
             torch.nn.init.kaiming_normal_(weight, nonlinearity="relu")
             if getattr(m, "bias", None) is not None:
                 torch.nn.init.zeros_(m.bias)
+    if model.config.coord_channels:
+        # Coordinates are dense and of size 1 where the stem's features are sparse and small:
+        # their weights start at zero, so the network starts as the one without them and
+        # learns how much position to use.
+        torch.nn.init.zeros_(model.coord_conv.weight)
     return model
 
 

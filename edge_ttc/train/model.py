@@ -48,6 +48,11 @@ class ModelConfig:
     n_r: int = 4
     n_theta: int = 12
     tau_scale_s: float = 0.05  # the τ output is tau_scale_s × (network value): O(1) targets
+    # Constant x, y maps (−1…1) appended to the first 30×30 map (CoordConv). Convolutions are
+    # translation-equivariant and max-pooling drops the phase inside a cell, so without them
+    # the heads know where the object is only to the 8×8 cell, and near the image centre, where
+    # a far dart appears, one cell spans 90° of θ. 0 = off (checkpoints made before this).
+    coord_channels: int = 0
     input_scale: float = 1.0 / 255.0
 
     def __post_init__(self) -> None:
@@ -55,6 +60,8 @@ class ModelConfig:
             raise ConfigError(f"input_size {self.input_size} must be a multiple of 16")
         if len(self.widths) != 5 or min(self.widths) <= 0:
             raise ConfigError(f"widths must be 5 positive channel counts, got {self.widths}")
+        if self.coord_channels not in (0, 2):
+            raise ConfigError(f"coord_channels must be 0 or 2, got {self.coord_channels}")
 
     @property
     def final_size(self) -> int:
@@ -113,6 +120,12 @@ class IntStem(nn.Module):
         return acc * mult + self.bias.view(1, -1, 1, 1)
 
 
+def coord_maps(side: int) -> torch.Tensor:
+    """(1, 2, side, side): x then y of each cell centre, from −1 to 1."""
+    v = torch.linspace(-1.0, 1.0, side)
+    return torch.stack([v.view(1, -1).expand(side, side), v.view(-1, 1).expand(side, side)])[None]
+
+
 def conv3(c_in: int, c_out: int, stride: int = 1) -> nn.Conv2d:
     return nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1)
 
@@ -127,6 +140,12 @@ class TTCNet(nn.Module):
         c1, c2, c3, c4, c5 = c.widths
         self.stem = IntStem(c.in_channels, c.stem_channels, c.input_scale)
         self.conv1 = conv3(c.stem_channels, c1)
+        if c.coord_channels:
+            # conv1 over [features, coordinates] = conv1(features) + coord_conv(coordinates);
+            # the second term is a constant map that ONNX Runtime folds at load time.
+            self.coord_conv = nn.Conv2d(c.coord_channels, c1, 3, padding=1, bias=False)
+            # not persistent: rebuilt from the config, never in a checkpoint
+            self.register_buffer("coords", coord_maps(c.input_size // 8), persistent=False)
         self.conv2 = conv3(c1, c2)
         self.conv3 = conv3(c2, c3)
         self.conv4 = conv3(c3, c4, stride=2)
@@ -139,13 +158,20 @@ class TTCNet(nn.Module):
         self.theta_head = nn.Linear(c.hidden, c.n_theta)
 
     def body(self, s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Everything after the stem: ``s`` is the stem's pre-activation (N, C0, 60, 60).
+        """Everything after the stem: ``s`` is the stem's pre-activation (N, C0, 60, 60)."""
+        return self.after_pool(F.max_pool2d(s, 2))
+
+    def after_pool(self, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """From the max-pooled stem pre-activation (N, C0, 30, 30) to the outputs.
 
         Max-pool before ELU: ELU is monotonic, so the result is the same and ELU runs on a
-        quarter of the values.
+        quarter of the values. The export pools the stem's integer sums before scaling them
+        (the scale is positive, so that is the same max), hence this entry point.
         """
-        x = F.elu(F.max_pool2d(s, 2))  # 30×30
-        x = F.elu(self.conv1(x))
+        x = self.conv1(F.elu(p))
+        if self.config.coord_channels:
+            x = x + self.coord_conv(self.coords)
+        x = F.elu(x)
         x = F.elu(F.max_pool2d(self.conv2(x), 2))  # 15×15
         x = F.elu(self.conv3(x))
         x = F.elu(self.conv4(x))  # 8×8
@@ -171,7 +197,7 @@ def count_macs(config: ModelConfig) -> int:
     c1, c2, c3, c4, c5 = c.widths
     s60, s30, s15, s8 = c.input_size // 4, c.input_size // 8, c.input_size // 16, c.final_size
     macs = s60**2 * c.stem_channels * c.in_channels * 16
-    macs += s30**2 * 9 * (c.stem_channels * c1 + c1 * c2)
+    macs += s30**2 * 9 * ((c.stem_channels + c.coord_channels) * c1 + c1 * c2)
     macs += s15**2 * 9 * c2 * c3 + s8**2 * 9 * (c3 * c4 + c4 * c5) + s8**2 * c5 * c.head_channels
     macs += c.head_channels * s8**2 * c.hidden + c.hidden * (1 + c.n_r + c.n_theta)
     return macs
