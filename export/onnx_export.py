@@ -1,12 +1,13 @@
 """Checkpoint -> ONNX with its contract (DESIGN.md §6).
 
-The graph is built in two parts. The body (everything after the stem) is traced by
+The graph is built in two parts. The body (everything after the first pool) is traced by
 ``torch.onnx.export``. The stem is written by hand as integer ONNX nodes the tracer cannot
 produce: the uint8 patch tensor the filterbank readout writes (N, 60, 60, 4, C, 4) is reshaped to
 (N, 3600, 16·C) and multiplied by the int8 stem weights with ``MatMulInteger``; the int32 sums
-are cast, scaled per channel and biased exactly as ``IntStem.forward`` does, then laid out as
-(N, C0, 60, 60) for the body. The CHW layout is also available (for tools that feed plain
-readouts); it converts to patches inside the graph.
+are max-pooled 2×2 as integers (the per-channel scale is positive, so pooling first gives the
+same maximum on a quarter of the values), then cast, scaled and biased exactly as
+``IntStem.forward`` does, as (N, C0, 30, 30) for ``TTCNet.after_pool``. The CHW layout is also
+available (for tools that feed plain readouts); it converts to patches inside the graph.
 """
 
 from __future__ import annotations
@@ -29,20 +30,20 @@ DEFAULT_OPSET = 17
 
 
 class _Body(torch.nn.Module):
-    """The traced part: stem pre-activation -> (τ, p(R), p(θ))."""
+    """The traced part: pooled stem pre-activation -> (τ, p(R), p(θ))."""
 
     def __init__(self, net: TTCNet):
         super().__init__()
         self.net = net
 
     def forward(self, s: torch.Tensor):
-        tau, r, theta = self.net.body(s)
+        tau, r, theta = self.net.after_pool(s)
         return tau, torch.softmax(r, dim=1), torch.softmax(theta, dim=1)
 
 
 def _trace_body(net: TTCNet, batch: int | str, opset: int) -> onnx.ModelProto:
     c = net.config
-    side = c.input_size // 4
+    side = c.input_size // 8
     dummy = torch.zeros(1, c.stem_channels, side, side)
     dynamic = None
     if not isinstance(batch, int):
@@ -56,7 +57,19 @@ def _trace_body(net: TTCNet, batch: int | str, opset: int) -> onnx.ModelProto:
     return onnx.load_from_string(buf.getvalue())
 
 
-def _stem_nodes(net: TTCNet, layout: str) -> tuple[list, list]:
+def _pairwise_max(src: str, shape: str, dst: str, opset: int) -> list:
+    """Reshape ``src`` to (-1, 2, K) by ``shape`` and take the maximum of the two halves.
+
+    ReduceMax over interleaved axes measured several times slower in ORT than a Split and an
+    element-wise Max of contiguous halves."""
+    halves = [f"{dst}_a", f"{dst}_b"]
+    extra = {"num_outputs": 2} if opset >= 18 else {}  # 18 wants the count stated
+    return [helper.make_node("Reshape", [src, shape], [f"{dst}_pairs"]),
+            helper.make_node("Split", [f"{dst}_pairs"], halves, axis=1, **extra),
+            helper.make_node("Max", halves, [dst])]  # (-1, 1, K): the next Reshape drops the 1
+
+
+def _stem_nodes(net: TTCNet, layout: str, opset: int) -> tuple[list, list]:
     c = net.config
     side = c.input_size // 4
     q, mult, bias = net.stem.quantised()
@@ -65,12 +78,17 @@ def _stem_nodes(net: TTCNet, layout: str) -> tuple[list, list]:
     w = q.permute(0, 2, 1, 3).reshape(c.stem_channels, -1).T.contiguous().numpy()
     inits = [
         numpy_helper.from_array(w, "stem_w_int8"),
-        numpy_helper.from_array(mult.numpy().astype(np.float32), "stem_mult"),
-        numpy_helper.from_array(bias.numpy().astype(np.float32), "stem_bias"),
+        # per channel over (C0, 30, 30): ORT broadcasts a scalar over a contiguous plane fast,
+        # a 12-value vector over the last axis slowly
+        numpy_helper.from_array(mult.numpy().astype(np.float32).reshape(-1, 1, 1), "stem_mult"),
+        numpy_helper.from_array(bias.numpy().astype(np.float32).reshape(-1, 1, 1), "stem_bias"),
         numpy_helper.from_array(np.array([-1, side * side, 16 * c.in_channels], np.int64),
                                 "stem_rows"),
-        numpy_helper.from_array(np.array([-1, side, side, c.stem_channels], np.int64),
-                                "stem_grid"),
+        # 2×2 max-pool as two pairwise maxima of halves: rows (dy) then columns (dx)
+        numpy_helper.from_array(np.array([-1, 2, side * c.stem_channels], np.int64), "pool_rows"),
+        numpy_helper.from_array(np.array([-1, 2, c.stem_channels], np.int64), "pool_cols"),
+        numpy_helper.from_array(np.array([-1, side // 2, side // 2, c.stem_channels], np.int64),
+                                "pool_grid"),
     ]
     nodes = []
     src = "x"
@@ -83,11 +101,13 @@ def _stem_nodes(net: TTCNet, layout: str) -> tuple[list, list]:
     nodes += [
         helper.make_node("Reshape", [src, "stem_rows"], ["stem_in"]),
         helper.make_node("MatMulInteger", ["stem_in", "stem_w_int8"], ["stem_acc"]),
-        helper.make_node("Cast", ["stem_acc"], ["stem_accf"], to=TensorProto.FLOAT),
-        helper.make_node("Mul", ["stem_accf", "stem_mult"], ["stem_scaled"]),
-        helper.make_node("Add", ["stem_scaled", "stem_bias"], ["stem_nhwc"]),
-        helper.make_node("Reshape", ["stem_nhwc", "stem_grid"], ["stem_grid4"]),
-        helper.make_node("Transpose", ["stem_grid4"], ["s"], perm=[0, 3, 1, 2]),
+        *_pairwise_max("stem_acc", "pool_rows", "stem_rowmax", opset),
+        *_pairwise_max("stem_rowmax", "pool_cols", "stem_pool", opset),
+        helper.make_node("Reshape", ["stem_pool", "pool_grid"], ["stem_pool_nhwc"]),
+        helper.make_node("Transpose", ["stem_pool_nhwc"], ["stem_pool_nchw"], perm=[0, 3, 1, 2]),
+        helper.make_node("Cast", ["stem_pool_nchw"], ["stem_poolf"], to=TensorProto.FLOAT),
+        helper.make_node("Mul", ["stem_poolf", "stem_mult"], ["stem_scaled"]),
+        helper.make_node("Add", ["stem_scaled", "stem_bias"], ["s"]),
     ]
     return nodes, inits
 
@@ -98,7 +118,7 @@ def build_onnx(net: TTCNet, profile, layout: str = "patch4", batch: int | str = 
     """The whole model as ONNX, with the contract in ``metadata_props``."""
     net = net.eval()
     body = _trace_body(net, batch, opset)
-    nodes, inits = _stem_nodes(net, layout)
+    nodes, inits = _stem_nodes(net, layout, opset)
     contract = make_contract(profile, layout, batch, **{"opset": opset, **(provenance or {})})
     shape = contract["input"]["shape"]
     graph = helper.make_graph(

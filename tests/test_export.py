@@ -18,7 +18,8 @@ from edge_ttc.runtime.model import ModelRunner  # noqa: E402
 from edge_ttc.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
 from edge_ttc.train.model import ModelConfig, TTCNet  # noqa: E402
 
-SMALL = ModelConfig(stem_channels=8, widths=(8, 8, 16, 16, 16), head_channels=8, hidden=16)
+SMALL = ModelConfig(stem_channels=8, widths=(8, 8, 16, 16, 16), head_channels=8, hidden=16,
+                    coord_channels=2)
 
 
 @pytest.fixture(scope="module")
@@ -42,6 +43,30 @@ def test_export_writes_both_variants_with_parity(exported):
         assert r["batch"] == batch
         assert r["parity"]["max_abs_tau"] <= 1e-4 and r["parity"]["max_abs_p"] <= 1e-4
         assert r["parity"]["argmax_agreement"] == 1.0 and r["parity"]["n_inputs"] > 5
+
+
+@pytest.mark.parametrize("opset", [17, 18])
+def test_integer_stem_graph_matches_torch(opset):
+    """The hand-written stem (integer matmul, integer max-pool) at both ReduceMax forms."""
+    import onnxruntime as ort
+
+    from edge_ttc.filterbank.quantise import chw_to_patch4
+    from export.onnx_export import build_onnx
+
+    torch.manual_seed(1)
+    net = TTCNet(SMALL).eval()
+    with torch.no_grad():  # a bias so that some pooled maxima are negative
+        net.stem.bias.uniform_(-0.5, 0.5)
+    model = build_onnx(net, load_profile("dart"), opset=opset)
+    session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    rng = np.random.default_rng(0)
+    x = (rng.random((1, 20, 240, 240)) < 0.05).astype(np.uint8) * rng.integers(
+        0, 256, (1, 20, 240, 240), dtype=np.uint8)
+    tau, p_r, p_theta = net.predict(torch.from_numpy(x))
+    got = session.run(None, {"x": chw_to_patch4(x[0])[None]})
+    assert abs(got[0][0] - tau.item()) <= 1e-5
+    np.testing.assert_allclose(got[1], p_r.numpy(), atol=1e-5)
+    np.testing.assert_allclose(got[2], p_theta.numpy(), atol=1e-5)
 
 
 def test_contract_is_in_the_metadata(exported):
