@@ -153,6 +153,8 @@ def reference(args: argparse.Namespace) -> int:
                                  title=f"{obj}, {rate:g} Mev/s background, paced, x{repeat}, "
                                        f"{variant}")
                 print(_line(r, out / name), flush=True)
+                for bulky in ("frames.jsonl", "alerts.jsonl"):  # counted in latency.json
+                    (out / name / bulky).unlink(missing_ok=True)
                 rows.append((name, variant, rate, repeat, r))
     (out / "README.md").write_text(_index(rows))
     (out / "summary.json").write_text(json.dumps(
@@ -192,7 +194,7 @@ def _index(rows) -> str:
                      f"{e['p95']} | {e['p99']} | {e['max']} | {r['budget_ms']:g} | "
                      f"{r['deadline_misses']} ({r['deadline_miss_pct']} %) | "
                      f"{r['shed_readouts']} | {load} |")
-    model = rows[0][4].get("model") if rows else "?"
-    lines += ["", f"Model: `{model}` (sha256 of its checkpoint: "
-              f"`{rows[0][4].get('model_sha256') if rows else '?'}`).", ""]
-    return "\n".join(lines)
+    models = {r["profile"]: (r.get("model"), r.get("model_sha256")) for *_, r in rows}
+    lines += ["", "Models (checkpoint sha256):"]
+    lines += [f"- {name}: `{path}` (`{sha}`)" for name, (path, sha) in sorted(models.items())]
+    return "\n".join(lines) + "\n"
