@@ -100,21 +100,25 @@ class TrainConfig:
 # (theta 63 deg vs 52 deg), too slow for a 45-minute budget, so the presets use 1e-3 with a
 # cosine decay; the relative τ error (floor 10 ms, weight 0.3) brought the validation median
 # τ error from an oscillating 28-46 % to a steady 24 % by epoch 5; "d4" makes each recording
-# count eightfold (exact for the ball; bends the dart's 8 mm drop sideways).
+# count eightfold (exact for the ball; bends the dart's 8 mm drop sideways). Batch 64, not the
+# paper's 160: a CPU epoch is minutes long, and 160 left a few hundred optimizer steps in the
+# budget (a 2-thread step costs about as much per example at either size). Coordinate maps
+# (ModelConfig.coord_channels) let the heads place a far dart inside a cell.
 _CPU = {"lr": 1e-3, "lr_final_fraction": 0.05, "symmetry": "d4", "tau_loss": "mse_rel",
-        "tau_floor_s": 0.01, "w_tau": 0.3, "max_minutes": 45.0}
+        "tau_floor_s": 0.01, "w_tau": 0.3, "max_minutes": 45.0, "batch_size": 64}
 
 PRESETS: dict[str, TrainConfig] = {
     # ~19 000 training examples (1 000 shots, every 3rd readout, one augmented copy each).
-    "dart": TrainConfig(epochs=8, **_CPU),
+    "dart": TrainConfig(epochs=8, **_CPU, model=ModelOverrides(coord_channels=2)),
     # ~7 800 examples (200 drops, every 4th 3 ms readout, one augmented copy each); τ reaches
     # 0.35 s, hence the larger τ unit.
-    "ball": TrainConfig(epochs=14, **_CPU, model=ModelOverrides(tau_scale_s=0.2)),
+    "ball": TrainConfig(epochs=20, **_CPU,
+                        model=ModelOverrides(tau_scale_s=0.2, coord_channels=2)),
     # CI: a narrow network and a small batch so a few hundred examples train in seconds.
     "quick": TrainConfig(epochs=4, batch_size=32, lr=1e-3, val_fraction=0.25, workers=0,
                          max_minutes=1.5,
                          model=ModelOverrides(stem_channels=8, widths=(8, 8, 16, 16, 16),
-                                              head_channels=8, hidden=32)),
+                                              head_channels=8, hidden=32, coord_channels=2)),
 }
 
 

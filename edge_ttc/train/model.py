@@ -112,10 +112,19 @@ class IntStem(nn.Module):
         return q.to(torch.int8), (scale * self.input_scale).float(), self.bias.detach().float()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``x``: (N, C, H, W), uint8 or float -> (N, C0, H/4, W/4)."""
         q, scale = int8_weights(self.weight)
         w_int = self.weight / scale.view(-1, 1, 1, 1)
         w_int = w_int + (q - w_int).detach()  # straight-through estimator
-        acc = F.conv2d(x, w_int, stride=STEM_KERNEL)  # exact integers in float32
+        # The 4×4 stride-4 convolution as one matrix product over non-overlapping patches:
+        # twice as fast as torch's convolution here (forward and backward), and the same
+        # exact integers (every partial sum is an integer below 2**24).
+        n, c, h, w = x.shape
+        gh, gw = h // STEM_KERNEL, w // STEM_KERNEL
+        patches = (x.reshape(n, c, gh, STEM_KERNEL, gw, STEM_KERNEL).permute(0, 2, 4, 1, 3, 5)
+                   .reshape(n * gh * gw, c * STEM_KERNEL * STEM_KERNEL).float())
+        acc = patches @ w_int.reshape(w_int.shape[0], -1).t()
+        acc = acc.view(n, gh, gw, -1).permute(0, 3, 1, 2)
         mult = (scale * self.input_scale).view(1, -1, 1, 1)
         return acc * mult + self.bias.view(1, -1, 1, 1)
 
@@ -182,7 +191,7 @@ class TTCNet(nn.Module):
         return tau, self.r_head(h), self.theta_head(h)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        return self.body(self.stem(x.float()))
+        return self.body(self.stem(x))
 
     @torch.no_grad()
     def predict(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
