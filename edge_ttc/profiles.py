@@ -21,7 +21,6 @@ import math
 import os
 import sys
 import tomllib
-import types
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -29,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from edge_ttc.errors import ConfigError
+from edge_ttc.typed import build, plain
 
 REPRESENTATIONS = ("exp", "bins477")
 CHANNEL_ORDERS = ("polarity-major",)
@@ -302,7 +302,7 @@ class Profile:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able form (tuples become lists); ``source`` is left out."""
-        out = {f.name: _plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+        out = {f.name: plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
         out.pop("source")
         return out
 
@@ -347,14 +347,14 @@ def load_profile(
         data = _read_toml(path)
         data.setdefault("name", path.stem)
     data = _apply_overrides(data, overrides or {}, where)
-    built = _build(Profile, data, where, section=None)
+    built = build(Profile, data, where, internal=_INTERNAL)
     return dataclasses.replace(built, source=source) if source else built
 
 
 def profile_from_dict(data: Mapping[str, Any], where: str = "profile") -> Profile:
     """Rebuild a profile from ``Profile.to_dict()`` output (as stored in checkpoints), with the
     same checks as a TOML file."""
-    return _build(Profile, dict(data), where, section=None)
+    return build(Profile, dict(data), where, internal=_INTERNAL)
 
 
 def _find(profile: str | os.PathLike) -> Path:
@@ -414,71 +414,3 @@ def _section_types() -> dict[str, type]:
     hints = typing.get_type_hints(Profile)
     return {f.name: hints[f.name] for f in dataclasses.fields(Profile)
             if dataclasses.is_dataclass(hints[f.name])}
-
-
-def _build(cls: type, table: Any, where: str, section: str | None):
-    label = f"[{section}]" if section else "the top level"
-    if not isinstance(table, Mapping):
-        raise ConfigError(f"{where}: {label} must be a table, got {type(table).__name__}")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    for key in table:
-        if key not in fields or key in _INTERNAL:
-            raise ConfigError(f"{where}: unknown key {key!r} in {label} "
-                              f"(known: {sorted(k for k in fields if k not in _INTERNAL)})")
-    kwargs = {}
-    for name, f in fields.items():
-        if name not in table:
-            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise ConfigError(f"{where}: missing key {name!r} in {label}")
-            continue
-        sub = f"{section}.{name}" if section else name
-        kwargs[name] = _convert(hints[name], table[name], where, sub)
-    try:
-        return cls(**kwargs)
-    except ConfigError as exc:
-        raise ConfigError(f"{where}: {exc}") from None
-
-
-def _convert(tp: Any, value: Any, where: str, key: str) -> Any:
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if dataclasses.is_dataclass(tp):
-        return _build(tp, value, where, key)
-    if origin in (types.UnionType, typing.Union):
-        if value is None and type(None) in args:
-            return None
-        inner = [a for a in args if a is not type(None)]
-        return _convert(inner[0], value, where, key)
-    if origin is tuple:
-        if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where}: {key} must be a list, got {value!r}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(args[0], v, where, key) for v in value)
-        if len(value) != len(args):
-            raise ConfigError(f"{where}: {key} must have {len(args)} values, got {len(value)}")
-        return tuple(_convert(a, v, where, key) for a, v in zip(args, value, strict=True))
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where}: {key} must be true or false, got {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: {key} must be an integer, got {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where}: {key} must be a number, got {value!r}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where}: {key} must be a string, got {value!r}")
-        return value
-    raise TypeError(f"profile field {key} has an unsupported annotation {tp!r}")
-
-
-def _plain(value: Any) -> Any:
-    if dataclasses.is_dataclass(value):
-        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, tuple):
-        return [_plain(v) for v in value]
-    return value

@@ -189,3 +189,29 @@ class Listener:
         self.proc.stderr.close()
         assert self.proc.returncode == 0, f"listener exit {self.proc.returncode}"
         return split_counters(self.lines())
+
+
+class Pty:
+    """A pty whose slave is reachable at a stable symlink, like /dev/serial/by-id/... for a USB
+    adapter. "Unplugging" removes the link and closes our slave end; a new ``Pty`` behind the
+    same link is "plugging back in"."""
+
+    def __init__(self, link: Path):
+        self.master, self.slave = os.openpty()
+        tmp = link.with_suffix(".new")
+        tmp.unlink(missing_ok=True)
+        os.symlink(os.ttyname(self.slave), tmp)
+        os.replace(tmp, link)
+        self.link = link
+
+    def start_listener(self, kind: str, c_exe: Path | None, out: Path) -> Listener:
+        lst = Listener(listener_cmd(kind, c_exe, "-"), out, stdin=self.master)
+        os.close(self.master)  # the listener now holds the only master: its exit is a hang-up
+        self.master = -1
+        return lst
+
+    def unplug(self) -> None:
+        self.link.unlink(missing_ok=True)
+        if self.slave >= 0:  # ours; the link still holds its own until it notices
+            os.close(self.slave)
+            self.slave = -1

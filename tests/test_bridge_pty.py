@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from bridge_util import Listener, build_listener, compilers, listener_cmd
+from bridge_util import Listener, Pty, build_listener, compilers, listener_cmd
 
 from firmware_bridge import protocol as proto
 from firmware_bridge.codec import encode, hello
@@ -39,28 +39,6 @@ def kind(request, c_listener):
     if request.param == "c" and c_listener is None:
         pytest.skip("no C compiler (clang, gcc or cc): the C listener cannot be built")
     return request.param
-
-
-class Pty:
-    """A pty whose slave is reachable at a stable symlink, like a udev by-id name."""
-
-    def __init__(self, link: Path):
-        self.master, self.slave = os.openpty()
-        tmp = link.with_suffix(".new")
-        tmp.unlink(missing_ok=True)
-        os.symlink(os.ttyname(self.slave), tmp)
-        os.replace(tmp, link)
-        self.link = link
-
-    def start_listener(self, kind: str, c_exe: Path | None, out: Path) -> Listener:
-        lst = Listener(listener_cmd(kind, c_exe, "-"), out, stdin=self.master)
-        os.close(self.master)  # the listener now holds the only master: its exit is a hang-up
-        self.master = -1
-        return lst
-
-    def unplug(self) -> None:
-        self.link.unlink(missing_ok=True)
-        os.close(self.slave)  # ours; the link still holds its own until it notices
 
 
 def _alerts(start: int, n: int) -> list[proto.Alert]:

@@ -7,7 +7,6 @@ end in their own processes, like the robot's controller on the other end of a US
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import time
@@ -16,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import runtime_util as RU
-from bridge_util import Listener, build_listener, compilers, listener_cmd
+from bridge_util import Listener, Pty, build_listener, compilers
 from runtime_util import ALWAYS_ALERT, REPO, read_jsonl
 
 from edge_ttc.events import write_events
@@ -55,30 +54,6 @@ def kind(request, c_listener):
     return request.param
 
 
-class Pty:
-    """A pty whose slave is reachable at a stable symlink (like /dev/serial/by-id/...)."""
-
-    def __init__(self, link: Path):
-        self.master, self.slave = os.openpty()
-        tmp = link.with_suffix(".new")
-        tmp.unlink(missing_ok=True)
-        os.symlink(os.ttyname(self.slave), tmp)
-        os.replace(tmp, link)
-        self.link = link
-
-    def listen(self, kind: str, c_exe: Path | None, out: Path) -> Listener:
-        lst = Listener(listener_cmd(kind, c_exe, "-"), out, stdin=self.master)
-        os.close(self.master)  # the listener holds the only master now
-        self.master = -1
-        return lst
-
-    def unplug(self) -> None:
-        self.link.unlink(missing_ok=True)
-        if self.slave >= 0:
-            os.close(self.slave)
-            self.slave = -1
-
-
 def _run(*args: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "edge_ttc.cli", "run", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
@@ -102,7 +77,7 @@ def _check_alerts(received: list[dict], sent: list[dict]) -> None:
 
 def test_run_to_listener_over_a_pty(kind, c_listener, dart_recording, dart_model, tmp_path):
     pty = Pty(tmp_path / "ttyEDGE")
-    lst = pty.listen(kind, c_listener, tmp_path / "frames.jsonl")
+    lst = pty.start_listener(kind, c_listener, tmp_path / "frames.jsonl")
     proc = _run("--source", str(dart_recording), "--model", str(dart_model), "--serial",
                 str(pty.link), "--alerts", str(tmp_path / "alerts.jsonl"), "--report",
                 str(tmp_path / "rep" / "latency.json"), "--set", "serial.status_hz=500", *SETS)
@@ -150,7 +125,7 @@ def test_serial_device_vanishes_mid_run_and_comes_back(kind, c_listener, dart_re
     rec = _long_recording(dart_recording, tmp_path / "long.raw", laps=50)  # 2.5 s
     path = tmp_path / "ttyEDGE"
     pty1 = Pty(path)
-    lst1 = pty1.listen(kind, c_listener, tmp_path / "f1.jsonl")
+    lst1 = pty1.start_listener(kind, c_listener, tmp_path / "f1.jsonl")
     proc = _run("--source", str(rec), "--model", str(dart_model), "--realtime", "--serial",
                 str(path), "--alerts", str(tmp_path / "alerts.jsonl"), "--report",
                 str(tmp_path / "rep" / "latency.json"), "--set", "serial.reconnect_min_s=0.02",
@@ -161,7 +136,7 @@ def test_serial_device_vanishes_mid_run_and_comes_back(kind, c_listener, dart_re
         recs1, _ = lst1.stop()  # the device is gone: its master end closes
         time.sleep(0.3)
         pty2 = Pty(path)
-        lst2 = pty2.listen(kind, c_listener, tmp_path / "f2.jsonl")
+        lst2 = pty2.start_listener(kind, c_listener, tmp_path / "f2.jsonl")
         _, err = proc.communicate(timeout=120)
         assert proc.returncode == 0, err
         lst2.wait_lines(2, timeout=30)

@@ -34,7 +34,7 @@ def test_presets_and_typed_overrides():
     paper = C.TrainConfig()  # the trainer's own defaults are the paper's
     assert (paper.batch_size, paper.lr, paper.tau_loss) == (160, 1e-4, "mse")
     for name in ("dart", "ball"):
-        assert C.preset(name).batch_size == 160 and C.preset(name).max_minutes == 45
+        assert C.preset(name).batch_size == 64 and C.preset(name).max_minutes == 45
     cfg = C.apply_overrides(C.preset("quick"), ["lr=3e-4", "model.widths=[8,8,8,8,8]",
                                                 "select=loss"])
     assert cfg.lr == 3e-4 and cfg.model.widths == (8, 8, 8, 8, 8) and cfg.select == "loss"

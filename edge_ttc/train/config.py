@@ -13,11 +13,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import tomllib
-import typing
 from dataclasses import dataclass, field
 from typing import Any
 
 from edge_ttc.errors import ConfigError
+from edge_ttc.typed import build, plain
 
 SELECT = ("score", "loss")
 SYMMETRIES = ("none", "flip_x", "d4")
@@ -88,11 +88,11 @@ class TrainConfig:
                 raise ConfigError(f"train config: {message}")
 
     def to_dict(self) -> dict[str, Any]:
-        return _plain(self)
+        return plain(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], where: str = "train config") -> TrainConfig:
-        return _build(cls, d, where)
+        return build(cls, d, where)
 
 
 # Measured on validation recordings (never the test set), on this 2-core CPU: with the
@@ -174,50 +174,3 @@ def load_config_file(path: str) -> dict[str, Any]:
         return tomllib.loads(text.decode()) if path.endswith(".toml") else json.loads(text)
     except (ValueError, tomllib.TOMLDecodeError) as exc:
         raise ConfigError(f"{path}: not a valid train config: {exc}") from None
-
-
-def _plain(value: Any) -> Any:
-    if dataclasses.is_dataclass(value):
-        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, tuple):
-        return [_plain(v) for v in value]
-    return value
-
-
-def _build(cls: type, d: Any, where: str):
-    if not isinstance(d, dict):
-        raise ConfigError(f"{where}: expected a table, got {d!r}")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(d) - names)
-    if unknown:
-        raise ConfigError(f"{where}: unknown keys {unknown} (known: {sorted(names)})")
-    kwargs = {k: _convert(hints[k], v, f"{where}: {k}") for k, v in d.items()}
-    return cls(**kwargs)
-
-
-def _convert(tp: Any, v: Any, where: str) -> Any:
-    if dataclasses.is_dataclass(tp):
-        return _build(tp, v, where)
-    if typing.get_origin(tp) is tuple:
-        args = typing.get_args(tp)
-        if not isinstance(v, list | tuple) or len(v) != len(args):
-            raise ConfigError(f"{where} must be a list of {len(args)} values, got {v!r}")
-        return tuple(_convert(a, x, where) for a, x in zip(args, v, strict=True))
-    if tp is bool:
-        if not isinstance(v, bool):
-            raise ConfigError(f"{where} must be true or false, got {v!r}")
-        return v
-    if tp is int:
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise ConfigError(f"{where} must be an integer, got {v!r}")
-        return v
-    if tp is float:
-        if isinstance(v, bool) or not isinstance(v, int | float):
-            raise ConfigError(f"{where} must be a number, got {v!r}")
-        return float(v)
-    if tp is str:
-        if not isinstance(v, str):
-            raise ConfigError(f"{where} must be a string, got {v!r}")
-        return v
-    raise TypeError(f"{where}: unsupported annotation {tp!r}")
