@@ -58,3 +58,22 @@ def test_config_round_trip_and_validation():
     with pytest.raises(ConfigError):
         ModelConfig(widths=(8, 8))
     assert 10e6 < count_macs(ModelConfig()) < 40e6
+
+
+def test_coordinate_maps_start_silent_and_stay_out_of_the_checkpoint():
+    from edge_ttc.train.loop import init_weights
+
+    torch.manual_seed(0)
+    net = init_weights(TTCNet(ModelConfig(coord_channels=2)), "kaiming").eval()
+    assert float(net.coord_conv.weight.abs().sum()) == 0.0
+    state = net.state_dict()
+    assert "coord_conv.weight" in state and "coords" not in state
+    plain = TTCNet(ModelConfig()).eval()
+    plain.load_state_dict({k: v for k, v in state.items() if not k.startswith("coord_conv")})
+    x = torch.from_numpy((np.random.default_rng(0).random((2, 20, 240, 240)) < 0.05)
+                         .astype(np.uint8) * 90)
+    for a, b in zip(net.predict(x), plain.predict(x), strict=True):
+        assert torch.equal(a, b)  # zero coordinate weights: exactly the network without them
+    with torch.no_grad():
+        net.coord_conv.weight.fill_(0.1)
+    assert not torch.equal(net.predict(x)[0], plain.predict(x)[0])
