@@ -65,7 +65,7 @@ def test_coordinate_maps_start_silent_and_stay_out_of_the_checkpoint():
 
     torch.manual_seed(0)
     net = init_weights(TTCNet(ModelConfig(coord_channels=2)), "kaiming").eval()
-    assert float(net.coord_conv.weight.abs().sum()) == 0.0
+    assert float(net.coord_conv.weight.detach().abs().sum()) == 0.0
     state = net.state_dict()
     assert "coord_conv.weight" in state and "coords" not in state
     plain = TTCNet(ModelConfig()).eval()
