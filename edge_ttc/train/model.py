@@ -93,7 +93,7 @@ def int8_weights(w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 class IntStem(nn.Module):
-    """4×4 stride-4 convolution with int8 weights; input is the raw uint8 tensor (as float).
+    """4×4 stride-4 convolution with int8 weights over the raw uint8 tensor (uint8 or float).
 
     y = (Σ q·w_int) · (s_w · input_scale) + b, the same arithmetic the exported integer matmul
     does. Training sees the rounded weights; gradients pass straight through the rounding.
