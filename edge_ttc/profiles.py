@@ -29,6 +29,7 @@ from typing import Any
 
 from edge_ttc.errors import ConfigError
 from edge_ttc.typed import build, plain
+from edge_ttc.typed import parse_override as parse_override  # the `--set` syntax of profiles
 
 REPRESENTATIONS = ("exp", "bins477")
 CHANNEL_ORDERS = ("polarity-major",)
@@ -395,19 +396,6 @@ def _apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any], where: 
                               f"section of {sorted(_section_types())}")
         out.setdefault(parts[0], {})[parts[1]] = value
     return out
-
-
-def parse_override(text: str) -> tuple[str, Any]:
-    """``"filterbank.readout_period_us=3000"`` -> (key, 3000). Values are TOML; bare words are
-    strings, so ``representation=bins477`` needs no quotes."""
-    key, sep, raw = text.partition("=")
-    if not sep or not key.strip():
-        raise ConfigError(f"override {text!r} is not KEY=VALUE")
-    try:
-        value = tomllib.loads(f"v = {raw.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw.strip()
-    return key.strip(), value
 
 
 def _section_types() -> dict[str, type]:

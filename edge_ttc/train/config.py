@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from edge_ttc.errors import ConfigError
-from edge_ttc.typed import build, plain
+from edge_ttc.typed import build, parse_override, plain
 
 SELECT = ("score", "loss")
 SYMMETRIES = ("none", "flip_x", "d4")
@@ -136,14 +136,8 @@ def apply_overrides(cfg: TrainConfig, items: list[str]) -> TrainConfig:
     """``["lr=3e-4", "model.hidden=96"]`` -> a new config; unknown keys and bad types raise."""
     d = cfg.to_dict()
     for text in items:
-        key, sep, raw = text.partition("=")
-        if not sep or not key.strip():
-            raise ConfigError(f"train override {text!r} is not KEY=VALUE")
-        try:
-            value = tomllib.loads(f"v = {raw.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = raw.strip()
-        target, parts = d, key.strip().split(".")
+        key, value = parse_override(text)
+        target, parts = d, key.split(".")
         for p in parts[:-1]:
             if not isinstance(target.get(p), dict):
                 raise ConfigError(f"train override {key!r}: {p!r} is not a section")
