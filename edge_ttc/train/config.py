@@ -102,7 +102,7 @@ class TrainConfig:
 # τ error from an oscillating 28-46 % to a steady 24 % by epoch 5; "d4" makes each recording
 # count eightfold (exact for the ball; bends the dart's 8 mm drop sideways). Batch 64, not the
 # paper's 160: a CPU epoch is minutes long, and 160 left a few hundred optimizer steps in the
-# budget (a 2-thread step costs about as much per example at either size). Coordinate maps
+# budget (per example a batch-32 step measured within 20 % of a batch-160 one). Coordinate maps
 # (ModelConfig.coord_channels) let the heads place a far dart inside a cell.
 _CPU = {"lr": 1e-3, "lr_final_fraction": 0.05, "symmetry": "d4", "tau_loss": "mse_rel",
         "tau_floor_s": 0.01, "w_tau": 0.3, "max_minutes": 45.0, "batch_size": 64}
