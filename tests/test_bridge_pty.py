@@ -14,31 +14,19 @@ import time
 from pathlib import Path
 
 import pytest
-from bridge_util import Listener, Pty, build_listener, compilers, listener_cmd
+from bridge_util import Listener, Pty, listener_cmd
 
 from firmware_bridge import protocol as proto
 from firmware_bridge.codec import encode, hello
 from firmware_bridge.link import LinkConfig, SerialLink
 
-CCS = compilers()
+pytestmark = pytest.mark.usefixtures("no_leftover_listeners")
 
 
-@pytest.fixture(scope="module")
-def c_listener(tmp_path_factory) -> Path | None:
-    return build_listener(CCS[0], tmp_path_factory.mktemp("pty_c")) if CCS else None
 
 
-@pytest.fixture(autouse=True)
-def _no_leftover_listeners():
-    yield
-    Listener.kill_leftovers()
 
 
-@pytest.fixture(params=["c", "python"])
-def kind(request, c_listener):
-    if request.param == "c" and c_listener is None:
-        pytest.skip("no C compiler (clang, gcc or cc): the C listener cannot be built")
-    return request.param
 
 
 def _alerts(start: int, n: int) -> list[proto.Alert]:

@@ -10,7 +10,6 @@ import sys
 
 import numpy as np
 import pytest
-import runtime_util as RU
 from runtime_util import ALWAYS_ALERT, REPO, edge_ttc, read_jsonl
 
 from edge_ttc.events import EVENT_DTYPE, read_events
@@ -21,17 +20,6 @@ from edge_ttc.runtime.model import ModelRunner
 from edge_ttc.runtime.policy import IMMINENT, NO_ALERT, OBJECT_LOST, AlertPolicy, Presence
 from edge_ttc.runtime.smoother import BayesSmoother, smooth_sequence
 from edge_ttc.runtime.sources import BackgroundSource, Burst, FileSource, StreamSource
-
-
-@pytest.fixture(scope="session")
-def dart_recording(tmp_path_factory):
-    return RU.simulated(tmp_path_factory, "dart")
-
-
-@pytest.fixture(scope="session")
-def dart_model(tmp_path_factory):
-    return RU.exported_model(tmp_path_factory, "dart")
-
 
 SETS = [a for s in ALWAYS_ALERT for a in ("--set", s)]
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import runtime_util as RU
-from bridge_util import Listener, Pty, build_listener, compilers
+from bridge_util import Pty
 from runtime_util import ALWAYS_ALERT, REPO, read_jsonl
 
 from edge_ttc.events import write_events
@@ -23,35 +23,17 @@ from edge_ttc.runtime.sources import FileSource
 from firmware_bridge import protocol as proto
 
 SETS = [a for s in ALWAYS_ALERT for a in ("--set", s)]
-CCS = compilers()
+pytestmark = pytest.mark.usefixtures("no_leftover_listeners")
 
 
-@pytest.fixture(scope="session")
-def dart_recording(tmp_path_factory):
-    return RU.simulated(tmp_path_factory, "dart")
 
 
-@pytest.fixture(scope="session")
-def dart_model(tmp_path_factory):
-    return RU.exported_model(tmp_path_factory, "dart")
 
 
-@pytest.fixture(scope="module")
-def c_listener(tmp_path_factory) -> Path | None:
-    return build_listener(CCS[0], tmp_path_factory.mktemp("rt_c")) if CCS else None
 
 
-@pytest.fixture(autouse=True)
-def _no_leftover_listeners():
-    yield
-    Listener.kill_leftovers()
 
 
-@pytest.fixture(params=["c", "python"])
-def kind(request, c_listener):
-    if request.param == "c" and c_listener is None:
-        pytest.skip("no C compiler (clang, gcc or cc): the C listener cannot be built")
-    return request.param
 
 
 def _run(*args: str) -> subprocess.Popen:

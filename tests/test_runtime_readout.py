@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import runtime_util as RU
 from runtime_util import Recorder
 
 from edge_ttc.events import read_events
@@ -19,16 +18,6 @@ from edge_ttc.runtime.loop import Loop, LoopOptions
 from edge_ttc.runtime.model import ModelRunner
 from edge_ttc.runtime.readout import EarlyReadout
 from edge_ttc.runtime.sources import BackgroundSource, FileSource, open_source
-
-
-@pytest.fixture(scope="session")
-def dart_recording(tmp_path_factory):
-    return RU.simulated(tmp_path_factory, "dart")
-
-
-@pytest.fixture(scope="session")
-def dart_model(tmp_path_factory):
-    return RU.exported_model(tmp_path_factory, "dart")
 
 
 def _skip(t_us):
