@@ -67,6 +67,28 @@ def test_integer_stem_graph_matches_torch(opset):
     assert abs(got[0][0] - tau.item()) <= 1e-5
     np.testing.assert_allclose(got[1], p_r.numpy(), atol=1e-5)
     np.testing.assert_allclose(got[2], p_theta.numpy(), atol=1e-5)
+    ops = {n.op_type for n in model.graph.node}
+    assert "Elu" not in ops and {"Exp", "Max", "Min"} <= ops  # the vectorised ELU form
+
+
+def test_elu_rewrite_equals_elu():
+    import onnxruntime as ort
+    from onnx import TensorProto, helper
+
+    from export.onnx_export import _elu_as_max
+
+    nodes, inits = _elu_as_max([helper.make_node("Elu", ["a"], ["b"]),
+                                helper.make_node("Elu", ["b"], ["c"], alpha=0.5)])
+    assert [n.op_type for n in nodes] == ["Min", "Exp", "Sub", "Max", "Elu"]  # alpha 0.5 kept
+    vi = [helper.make_tensor_value_info(k, TensorProto.FLOAT, [1000]) for k in "ac"]
+    model = helper.make_model(helper.make_graph(nodes, "g", vi[:1], vi[1:], inits),
+                              opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    a = np.concatenate([np.linspace(-30, 30, 999), [0.0]]).astype(np.float32)
+    got = ort.InferenceSession(model.SerializeToString(),
+                               providers=["CPUExecutionProvider"]).run(None, {"a": a})[0]
+    want = torch.nn.functional.elu(torch.nn.functional.elu(torch.from_numpy(a)), alpha=0.5)
+    np.testing.assert_allclose(got, want.numpy(), rtol=1e-6, atol=1e-6)
 
 
 def test_contract_is_in_the_metadata(exported):
