@@ -109,11 +109,21 @@ def profile_once(args, profile_spec: str, source_spec: str, rate: float, repeat:
         serial.update(receiver.summary())
     command = "edge-ttc " + " ".join(sys.argv[1:]) if not args.reference else (
         f"edge-ttc profile --reference  # case: {profile.name} at {rate:g} Mev/s")
-    report = build_report(result, profile=profile.name, model=str(model_path),
+    report = build_report(result, profile=profile.name, model=_shown(model_path),
                           model_sha256=runner.contract.get("checkpoint_sha256"),
                           source=source.describe(), machine=m, command=command, serial=serial)
     write_reports(out, report, result.rows, title=title or f"{profile.name}: {source_spec}")
     return report
+
+
+def _shown(path) -> str:
+    """A model path as a report shows it: relative to the working directory when inside it
+    (reference reports are committed; an absolute path would name one machine's checkout)."""
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(p)
 
 
 def _line(r: dict, where) -> str:
