@@ -143,6 +143,28 @@ def test_sets_are_identical_whatever_the_worker_count(tmp_path):
             assert (a / name).read_bytes() == (b / name).read_bytes()
 
 
+def test_a_set_grows_without_simulating_its_recordings_again(tmp_path, monkeypatch):
+    import edge_ttc.sim.recording as R
+
+    cfg = small_cfg("dart")
+    simulate_set(cfg, 2, 5, tmp_path / "set")
+    made, real = [], R._one
+    monkeypatch.setattr(R, "_one", lambda job: made.append(job[2]) or real(job))
+    grown = simulate_set(cfg, 3, 5, tmp_path / "set")
+    assert made == [2]  # only the new recording
+    assert grown == simulate_set(cfg, 3, 5, tmp_path / "fresh")
+    for rec in grown["recordings"]:
+        a, b = tmp_path / "set" / rec["name"], tmp_path / "fresh" / rec["name"]
+        assert np.array_equal(read_events(a / "events.raw"), read_events(b / "events.raw"))
+    made.clear()
+    (tmp_path / "set" / "dart_00001" / "events.raw").unlink()  # an incomplete folder
+    simulate_set(cfg, 3, 5, tmp_path / "set")
+    assert made == [1]
+    made.clear()
+    simulate_set(cfg, 3, 6, tmp_path / "set")  # another seed: nothing is reused
+    assert made == [0, 1, 2]
+
+
 @pytest.mark.slow
 def test_show_draws_a_png(tmp_path, folder):
     pytest.importorskip("matplotlib")

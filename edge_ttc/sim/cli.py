@@ -16,7 +16,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--count", type=int, required=True, help="recordings to simulate")
     parser.add_argument("--seed", type=int, required=True,
                         help="set seed: recording i gets a seed derived from (seed, i)")
-    parser.add_argument("--out", required=True, help="output folder (one sub-folder each)")
+    parser.add_argument("--out", required=True,
+                        help="output folder (one sub-folder each); the recordings it already "
+                             "holds from the same set (same seed and settings) are kept, so "
+                             "a set grows with a larger --count")
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     parser.add_argument("--noise", choices=("none", "default", "high"), default="default",
                         help="background activity and hot pixels preset (default: default)")

@@ -310,6 +310,30 @@ def recording_name(kind: str, index: int) -> str:
     return f"{kind}_{index:05d}"
 
 
+def _reusable(out: Path, cfg: SimConfig, seed: int, count: int) -> list[dict]:
+    """Entries of recordings ``out`` already holds from this same set (its index.json names the
+    same simulator version, configuration and seed), below ``count``: a set grows, or a
+    finished one is rerun, without simulating them again (each recording depends only on
+    (seed, index), so they are the files a fresh run would write)."""
+    index = out / "index.json"
+    if not index.is_file():
+        return []
+    try:
+        old = json.loads(index.read_text())
+    except ValueError:
+        return []
+    if (old.get("simulator_version") != SIMULATOR_VERSION or old.get("seed") != seed
+            or old.get("config") != cfg.to_dict()):
+        return []
+    keep = []
+    for e in old.get("recordings", []):
+        folder = out / str(e.get("name"))
+        if e.get("index", count) < count and all(
+                (folder / f).is_file() for f in ("recording.json", "trajectory.csv", "events.raw")):
+            keep.append(e)
+    return keep
+
+
 def _one(args) -> dict:
     cfg_dict, set_seed, index, out = args
     cfg = from_dict(cfg_dict)
@@ -326,11 +350,13 @@ def _one(args) -> dict:
 def simulate_set(cfg: SimConfig, count: int, seed: int, out: str | os.PathLike,
                  workers: int = 1, progress: Callable[[int, int], None] | None = None) -> dict:
     """Simulate ``count`` recordings into ``out``; the same seed gives the same files whatever
-    ``workers`` is (each recording's seed depends only on (seed, index))."""
+    ``workers`` is (each recording's seed depends only on (seed, index)). Recordings ``out``
+    already holds from the same set are kept (``_reusable``)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [(cfg.to_dict(), int(seed), i, str(out)) for i in range(count)]
-    entries: list[dict] = []
+    entries: list[dict] = _reusable(out, cfg, int(seed), count)
+    have = {e["index"] for e in entries}
+    jobs = [(cfg.to_dict(), int(seed), i, str(out)) for i in range(count) if i not in have]
     if workers <= 1:
         for job in jobs:
             entries.append(_one(job))
