@@ -71,6 +71,35 @@ def test_integer_stem_graph_matches_torch(opset):
     assert "Elu" not in ops and {"Exp", "Max", "Min"} <= ops  # the vectorised ELU form
 
 
+def test_stem_sums_are_exact_at_their_extremes():
+    """Full-scale weights on full-scale inputs: ORT's uint8 x int8 kernel saturates each pair
+    of products to int16 on CPUs without VNNI (255·127·2 > 32767); the exported stem must not."""
+    import onnxruntime as ort
+    import torch.nn.functional as F
+    from onnx import TensorProto, helper
+
+    from edge_ttc.filterbank.quantise import chw_to_patch4
+    from export.onnx_export import build_onnx
+
+    torch.manual_seed(2)
+    net = TTCNet(SMALL).eval()
+    with torch.no_grad():
+        net.stem.weight[0] = 1.0  # every weight +127 after quantisation
+        net.stem.weight[1] = -1.0  # every weight -127
+        net.stem.weight[2, :, :, 0::2] = 1.0  # +127 / -127 side by side
+        net.stem.weight[2, :, :, 1::2] = -1.0
+    model = build_onnx(net, load_profile("dart"))
+    model.graph.output.append(helper.make_tensor_value_info("s", TensorProto.FLOAT, None))
+    session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    rng = np.random.default_rng(3)
+    for x in (np.full((1, 20, 240, 240), 255, np.uint8),
+              rng.integers(200, 256, (1, 20, 240, 240), dtype=np.uint8)):
+        with torch.no_grad():
+            want = F.max_pool2d(net.stem(torch.from_numpy(x)), 2).numpy()
+        got = session.run(None, {"x": chw_to_patch4(x[0])[None]})[-1]
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+
+
 def test_elu_rewrite_equals_elu():
     import onnxruntime as ort
     from onnx import TensorProto, helper
