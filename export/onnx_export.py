@@ -86,6 +86,8 @@ def _stem_nodes(net: TTCNet, layout: str, opset: int) -> tuple[list, list]:
     inits = [
         numpy_helper.from_array(w_u8, "stem_w_u8"),
         numpy_helper.from_array(np.array(STEM_ZERO_POINT, np.uint8), "stem_w_zero_point"),
+        # stated, not left empty: ORT's symbolic shape inference (int8 export) needs it
+        numpy_helper.from_array(np.array(0, np.uint8), "stem_x_zero_point"),
         # per channel over (C0, 30, 30): ORT broadcasts a scalar over a contiguous plane fast,
         # a 12-value vector over the last axis slowly
         numpy_helper.from_array(mult.numpy().astype(np.float32).reshape(-1, 1, 1), "stem_mult"),
@@ -108,7 +110,8 @@ def _stem_nodes(net: TTCNet, layout: str, opset: int) -> tuple[list, list]:
         src = "xp"
     nodes += [
         helper.make_node("Reshape", [src, "stem_rows"], ["stem_in"]),
-        helper.make_node("MatMulInteger", ["stem_in", "stem_w_u8", "", "stem_w_zero_point"],
+        helper.make_node("MatMulInteger", ["stem_in", "stem_w_u8", "stem_x_zero_point",
+                                           "stem_w_zero_point"],
                          ["stem_acc"]),
         *_pairwise_max("stem_acc", "pool_rows", "stem_rowmax", opset),
         *_pairwise_max("stem_rowmax", "pool_cols", "stem_pool", opset),
