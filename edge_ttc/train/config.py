@@ -110,9 +110,10 @@ _CPU = {"lr": 1e-3, "lr_final_fraction": 0.05, "symmetry": "d4", "tau_loss": "ms
 PRESETS: dict[str, TrainConfig] = {
     # ~19 000 training examples (1 000 shots, every 3rd readout, one augmented copy each).
     "dart": TrainConfig(epochs=8, **_CPU, model=ModelOverrides(coord_channels=2)),
-    # ~7 800 examples (200 drops, every 4th 3 ms readout, one augmented copy each); τ reaches
-    # 0.35 s, hence the larger τ unit.
-    "ball": TrainConfig(epochs=20, **_CPU,
+    # ~31 000 training examples (800 drops, every 4th 3 ms readout, one augmented copy each):
+    # 8 epochs of ~5.5 min each fit the 45 minutes with two torch threads; τ reaches 0.35 s,
+    # hence the larger τ unit.
+    "ball": TrainConfig(epochs=8, **_CPU,
                         model=ModelOverrides(tau_scale_s=0.2, coord_channels=2)),
     # CI: a narrow network and a small batch so a few hundred examples train in seconds.
     "quick": TrainConfig(epochs=4, batch_size=32, lr=1e-3, val_fraction=0.25, workers=0,
