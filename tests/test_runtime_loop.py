@@ -278,7 +278,10 @@ def test_event_burst_is_shed_and_recovers(dart_recording, dart_model, tmp_path):
     t = rows["t_us"] - rows["t_us"][0]
     burst = (t >= 150_000) & (t < 250_000)
     assert rows["shed"][burst].sum() > 10 and rep["shed_readouts"] >= rows["shed"].sum()
-    assert rows["lag_ms"][burst].max() > 5.0  # it really fell behind
+    # it really fell behind: how far depends on the machine (3 ms on a quiet one, > 5 loaded),
+    # so against its own lag before the burst and the 1 ms budget
+    before = np.median(rows["lag_ms"][t < 150_000])
+    assert rows["lag_ms"][burst].max() > max(1.0, 3 * before)
     tail = t > t[-1] - 100_000
     assert np.median(rows["lag_ms"][tail]) < 2.0  # ... and caught up again
     done = rows["done"]
