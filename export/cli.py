@@ -34,6 +34,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                    help="refuse the int8 model if theta error grows by more (default 3 deg)")
     q.add_argument("--max-loss-mm", type=float, default=3.0,
                    help="refuse the int8 model if R error grows by more (default 3 mm)")
+    q.add_argument("--max-loss-pct", type=float, default=3.0,
+                   help="refuse the int8 model if the median τ error grows by more "
+                        "(default 3 percentage points)")
     q.add_argument("--force", action="store_true", help="write the int8 model even so")
 
 
@@ -125,21 +128,30 @@ def export_int8(args, profile, fp32_path: Path, x: np.ndarray) -> dict:
             "fp32"]["p50"]
         if args.check:
             result["accuracy"] = _accuracy_change(fp32_path, tmp, args.check, profile)
-            grow_deg = result["accuracy"]["int8"]["theta_err_deg"] - result["accuracy"][
-                "fp32"]["theta_err_deg"]
-            grow_mm = result["accuracy"]["int8"]["r_err_mm"] - result["accuracy"]["fp32"][
-                "r_err_mm"]
-            if (grow_deg > args.max_loss_deg or grow_mm > args.max_loss_mm) and not args.force:
-                raise EdgeTTCError(
-                    f"int8 model not written: theta error grows {grow_deg:+.2f} deg, R error "
-                    f"{grow_mm:+.2f} mm (bounds {args.max_loss_deg} deg, {args.max_loss_mm} mm; "
-                    "--force writes it anyway)")
+            refusal = int8_refusal(result["accuracy"], args.max_loss_deg, args.max_loss_mm,
+                                   args.max_loss_pct)
+            if refusal and not args.force:
+                raise EdgeTTCError(f"int8 model not written: {refusal} (--force writes it anyway)")
         else:
             result["accuracy"] = "not measured: give --check RECORDINGS"
         os.replace(tmp, dst)
         return result
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def int8_refusal(accuracy: dict, max_deg: float, max_mm: float, max_pct: float) -> str | None:
+    """Why the int8 model is refused (what grew past its bound), or None when every metric
+    stays within its bound of the fp32 model's."""
+    bounds = (("ttc_median_pct", max_pct, "median τ error", "points"),
+              ("theta_err_deg", max_deg, "theta error", "deg"),
+              ("r_err_mm", max_mm, "R error", "mm"))
+    over = []
+    for key, bound, name, unit in bounds:
+        grow = accuracy["int8"][key] - accuracy["fp32"][key]
+        if grow > bound:
+            over.append(f"{name} grows {grow:+.2f} {unit} (bound {bound:g})")
+    return "; ".join(over) or None
 
 
 def _accuracy_change(fp32_path: Path, int8_path: Path, recordings, profile) -> dict:

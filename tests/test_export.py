@@ -223,3 +223,17 @@ def test_inference_bench_runs_every_case():
     assert set(result["cases"]) == {f"{k}_{t}t" for k in ("torch_eager", "ort_fp32", "ort_int8")
                                     for t in (1, 2)}
     assert all(c["p50"] > 0 for c in result["cases"].values())
+
+
+def test_int8_refusal_names_every_metric_past_its_bound():
+    from export.cli import int8_refusal
+
+    fp32 = {"ttc_median_pct": 22.5, "theta_err_deg": 23.7, "r_err_mm": 20.3}
+    near = {"ttc_median_pct": 24.0, "theta_err_deg": 24.0, "r_err_mm": 22.0}
+    assert int8_refusal({"fp32": fp32, "int8": near}, 3, 3, 3) is None
+    # the ball model's measured int8 change: τ error doubled while θ and R moved little
+    ball = {"ttc_median_pct": 48.0, "theta_err_deg": 23.9, "r_err_mm": 24.3}
+    why = int8_refusal({"fp32": fp32, "int8": ball}, 3, 3, 3)
+    assert "median τ error grows +25.50 points" in why and "R error grows +4.00 mm" in why
+    assert "theta" not in why
+    assert int8_refusal({"fp32": fp32, "int8": ball}, 3, 5, 30) is None
