@@ -231,7 +231,7 @@ def test_int8_refusal_names_every_metric_past_its_bound():
     fp32 = {"ttc_median_pct": 22.5, "theta_err_deg": 23.7, "r_err_mm": 20.3}
     near = {"ttc_median_pct": 24.0, "theta_err_deg": 24.0, "r_err_mm": 22.0}
     assert int8_refusal({"fp32": fp32, "int8": near}, 3, 3, 3) is None
-    # the ball model's measured int8 change: τ error doubled while θ and R moved little
+    # the ball model's measured int8 change: τ error doubled, R grew 4 mm, θ barely moved
     ball = {"ttc_median_pct": 48.0, "theta_err_deg": 23.9, "r_err_mm": 24.3}
     why = int8_refusal({"fp32": fp32, "int8": ball}, 3, 3, 3)
     assert "median τ error grows +25.50 points" in why and "R error grows +4.00 mm" in why
