@@ -81,7 +81,11 @@ CFG_LEN = 7
 def ingest(ev, i, xoff, yoff, S, ref, wcur, la, cfg, cur):
     """Add events i.. of ``ev`` to S until the end or the first event past the open window
     (then ``cur[PENDING] = 1``: call ``readout`` and come back). ``xoff[x]``, ``yoff[y]``: the
-    state offsets of a sensor column / row, -1 outside the crop. Returns the next index."""
+    state offsets of a sensor column / row, -1 outside the crop. Returns the next index.
+
+    Events come in runs that share a step; each run goes through ``_run``, a loop with nothing
+    but the adds in it. (One loop over every case kept its bounds and weights on the stack:
+    82 against 112 Mev/s on 20 Mev/s noise.)"""
     n = ev.shape[0]
     step, K, NF, bins_us = cfg[CFG_STEP], cfg[CFG_K], cfg[CFG_NF], cfg[CFG_BINS]
     if i < n and cur[STARTED] == 0:
@@ -91,51 +95,123 @@ def ingest(ev, i, xoff, yoff, S, ref, wcur, la, cfg, cur):
     R = cur[R_STEP]
     st0, st1 = cur[ST0], cur[ST1]
     win0, win1 = (R - K + 1) * step, (R + 1) * step
-    bin0 = win1 - bins_us
-    nx, ny = xoff.shape[0], yoff.shape[0]
     on = np.uint64(NF * BLOCK)
     i0, n_out, n_late = i, 0, 0
     cur[PENDING] = 0
     while i < n:
-        e = ev[i]
-        te = e.t
+        te = ev[i].t
         if te >= win1:
             cur[PENDING] = 1
             break
-        i += 1
-        if e.x >= nx or e.y >= ny:
-            n_out += 1
+        if st0 <= te < st1:
+            i, k = _run(ev, i, n, st0, st1, xoff, yoff, on, S, wcur, NF)
+            n_out += k
             continue
-        xo, yo = xoff[e.x], yoff[e.y]
-        if (xo | yo) < 0:
-            n_out += 1
+        if te < win0 or bins_us:
+            if te < win0 and _in_crop(ev[i], xoff, yoff):
+                n_late += 1
+            n_out += _one(ev[i], te, win1 - bins_us, step, xoff, yoff, on, S, ref, la, wcur,
+                          NF, bins_us)
+            st0 = st1 = 0  # ``_one`` overwrote the cached weights
+            i += 1
             continue
-        base = np.uint64(xo + yo) + (on if e.p else np.uint64(0))
-        if te < win0:
-            n_late += 1
-        if bins_us:
-            if te >= bin0:
-                S[base] += np.float32(1.0)
-            continue
-        if not st0 <= te < st1:
-            j = te // step
-            _step_weights(j, ref, la, wcur, NF)
-            if te >= win0:  # a late event's weights are not worth caching
-                st0, st1 = j * step, j * step + step
-            else:
-                st0 = st1 = 0
-        if NF == 10:  # constant trip count: unrolled
-            for f in range(10):
-                S[base + np.uint64(f * BLOCK)] += wcur[f]
-        else:
-            for f in range(NF):
-                S[base + np.uint64(f * BLOCK)] += wcur[f]
+        j = te // step
+        _step_weights(j, ref, la, wcur, NF)
+        st0, st1 = j * step, j * step + step
     cur[ST0], cur[ST1] = st0, st1
     cur[N_IN] += i - i0 - n_out
     cur[N_OUTSIDE] += n_out
     cur[N_LATE] += n_late
     cur[SEEN] += i - i0
     return i
+
+
+@njit(cache=True, nogil=True)
+def _offset(e, xoff, yoff, on):
+    """The state offset of an event's first channel, or -1 outside the crop."""
+    if e.x >= xoff.shape[0] or e.y >= yoff.shape[0]:
+        return -1
+    xo, yo = xoff[e.x], yoff[e.y]
+    if (xo | yo) < 0:
+        return -1
+    return xo + yo + (np.int64(on) if e.p else 0)
+
+
+@njit(cache=True, nogil=True)
+def _in_crop(e, xoff, yoff):
+    return _offset(e, xoff, yoff, np.uint64(0)) >= 0
+
+
+@njit(cache=True, nogil=True)
+def _run(ev, i, n, t0, t1, xoff, yoff, on, S, wcur, NF):
+    """Add events i.. while t0 <= t < t1 (one step, whose weights ``wcur`` holds).
+    Returns (next index, events outside the crop)."""
+    if NF == 10:
+        return _run10(ev, i, n, t0, t1, xoff, yoff, on, S, wcur)
+    n_out = 0
+    w = wcur
+    while i < n:
+        e = ev[np.uint64(i)]
+        if not t0 <= e.t < t1:
+            break
+        i += 1
+        o = _offset(e, xoff, yoff, on)
+        if o < 0:
+            n_out += 1
+            continue
+        base = np.uint64(o)
+        for f in range(NF):
+            S[base + np.uint64(f * BLOCK)] += w[f]
+    return i, n_out
+
+
+@njit(cache=True, nogil=True)
+def _run10(ev, i, n, t0, t1, xoff, yoff, on, S, wcur):
+    """``_run`` for 10 filters, the weights held in scalars: as array elements every store to
+    S (which might alias them, for all the compiler knows) made it load all ten again."""
+    w0, w1, w2, w3, w4 = wcur[0], wcur[1], wcur[2], wcur[3], wcur[4]
+    w5, w6, w7, w8, w9 = wcur[5], wcur[6], wcur[7], wcur[8], wcur[9]
+    n_out = 0
+    while i < n:
+        e = ev[np.uint64(i)]
+        if not t0 <= e.t < t1:
+            break
+        i += 1
+        o = _offset(e, xoff, yoff, on)
+        if o < 0:
+            n_out += 1
+            continue
+        b = np.uint64(o)
+        S[b] += w0
+        S[b + np.uint64(4)] += w1
+        S[b + np.uint64(8)] += w2
+        S[b + np.uint64(12)] += w3
+        S[b + np.uint64(16)] += w4
+        S[b + np.uint64(20)] += w5
+        S[b + np.uint64(24)] += w6
+        S[b + np.uint64(28)] += w7
+        S[b + np.uint64(32)] += w8
+        S[b + np.uint64(36)] += w9
+    return i, n_out
+
+
+@njit(cache=True, nogil=True)
+def _one(e, te, bin0, step, xoff, yoff, on, S, ref, la, wcur, NF, bins_us):
+    """One event the runs do not take: late (before the open window: added with its own
+    step's weights) or of the memoryless bins (counted when inside the last ``bins_us``).
+    Returns 1 if it lies outside the crop."""
+    o = _offset(e, xoff, yoff, on)
+    if o < 0:
+        return 1
+    base = np.uint64(o)
+    if bins_us:
+        if te >= bin0:
+            S[base] += np.float32(1.0)
+        return 0
+    _step_weights(te // step, ref, la, wcur, NF)
+    for f in range(NF):
+        S[base + np.uint64(f * BLOCK)] += wcur[f]
+    return 0
 
 
 @njit(cache=True, nogil=True)
@@ -187,6 +263,39 @@ def readout(S, ref, la, s4, cfg, cur, chw32, patch8, yout, materialise):
 
 @njit(cache=True, nogil=True, inline="always")
 def _rows(S, f4, s4, folds, clear, H, NB, C, chw32, patch8, yout):
+    plain = folds.size == 0 and not clear and yout.shape[0] == 0
+    if plain and chw32.shape[0] > 0 and patch8.shape[0] == 0:
+        _rows_chw(S, f4, s4, H, NB, C, chw32)
+    elif plain and patch8.shape[0] > 0 and chw32.shape[0] == 0:
+        _rows_patch(S, f4, s4, H, NB, C, patch8)
+    else:
+        _rows_any(S, f4, s4, folds, clear, H, NB, C, chw32, patch8, yout)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _rows_chw(S, f4, s4, H, NB, C, chw32):
+    CB = C * BLOCK
+    tmp = np.empty(CB, np.uint8)
+    tmp32 = tmp.view(np.uint32)
+    for v in range(H):
+        for b in range(NB):
+            _quantise_block(S, (v * NB + b) * CB, f4, s4, tmp, 0, CB)
+            for c in range(C):
+                chw32[c, v, b] = tmp32[c]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _rows_patch(S, f4, s4, H, NB, C, patch8):
+    CB = C * BLOCK
+    pflat = patch8.reshape(patch8.size)
+    for v in range(H):
+        pv, dy = v >> 2, v & 3
+        for b in range(NB):
+            _quantise_block(S, (v * NB + b) * CB, f4, s4, pflat, ((pv * NB + b) * 4 + dy) * CB, CB)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _rows_any(S, f4, s4, folds, clear, H, NB, C, chw32, patch8, yout):
     CB = C * BLOCK
     tmp = np.empty(CB, np.uint8)
     tmp32 = tmp.view(np.uint32)
