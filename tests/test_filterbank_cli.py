@@ -96,6 +96,10 @@ def test_bench_json_keys(capsys):
         assert key in result, key
     assert {r["input"] for r in result["runs"]} == {"noise", "dart"}
     assert result["readout_ms_p50"] > 0 and result["ingest_mev_s"] > 0
+    worst = result["worst"]
+    assert worst["ingest_mev_s"] == min(r["ingest_mev_s"] for r in result["runs"])
+    assert worst["readout_ms_p99"] == max(r["readout_ms_p99"] for r in result["runs"])
+    assert set(result["meets"]) == set(result["targets"])
     if result["peer"] is not None:
         assert result["peer"].startswith("tonic") and result["ratio_vs_peer"] > 0
     assert load_profile(result["profile"]).name == "dart"

@@ -6,6 +6,7 @@ rate is reached; a moving-blob stream when ``edge_ttc.sim`` is not importable or
 Peer, on the same events in the same run: tonic's ``ToFrame`` (per-polarity event counts per
 readout period at full resolution, what a user would reach for), and ``ToTimesurface`` on a
 0.1 s slice. ``ratio_vs_peer`` = our events/s (ingest and every readout) / the peer's.
+``meets`` judges the targets on the worst run (``worst``): they hold at every rate.
 """
 
 from __future__ import annotations
@@ -71,10 +72,20 @@ def run(args) -> dict:
     out.update(render_figures(noise, profile, args.seconds))
     if not args.no_peer:
         out.update(timesurface_figures(noise, profile))
+    out["worst"] = worst_runs(runs)
     out["targets"] = TARGETS
-    out["meets"] = {k: bool(out[k] >= v if k in ("ingest_mev_s", "render_realtime_factor")
-                            else out[k] <= v) for k, v in TARGETS.items() if k in out}
+    judged = {**out, **out["worst"]}
+    out["meets"] = {k: bool(judged[k] >= v if k in ("ingest_mev_s", "render_realtime_factor")
+                            else judged[k] <= v) for k, v in TARGETS.items() if k in judged}
     return out
+
+
+def worst_runs(runs: list[dict]) -> dict:
+    """The slowest ingest and readouts over every input and rate: what ``meets`` judges, since
+    the targets hold per rate, not only for the headline run."""
+    return {"ingest_mev_s": min(r["ingest_mev_s"] for r in runs),
+            "readout_ms_p50": max(r["readout_ms_p50"] for r in runs),
+            "readout_ms_p99": max(r["readout_ms_p99"] for r in runs)}
 
 
 # -- inputs ------------------------------------------------------------------------------------

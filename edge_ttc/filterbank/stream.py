@@ -26,6 +26,8 @@ from edge_ttc.filterbank import kernel as K
 from edge_ttc.profiles import Profile, load_profile
 
 LAYOUTS = ("chw", "patch4")
+R_STEP = K.R_STEP
+perf_counter_ns = time.perf_counter_ns
 TIMING_SLOTS = 1 << 14  # readout timings kept (a ring): about 16 s at 1 kHz
 
 Sink = Callable[[int, np.ndarray], Any]
@@ -65,6 +67,8 @@ class FilterBank:
         self._buf_views = self._views(self._buf)
         self._step_us = fb.step_us
         self._values = np.zeros((c, h, w) if keep_values else (0, 0, 0), np.float32)
+        for a in (self._S, self._buf, self._values):
+            a.fill(0)  # np.zeros maps pages lazily: fault them in now, not in the first readouts
         self._queue: list[tuple[int, np.ndarray]] = []
         self.readout_ns = np.zeros(TIMING_SLOTS, np.int64)
         self.n_timed = 0
@@ -150,32 +154,34 @@ class FilterBank:
     def _drive(self, events: np.ndarray, target: Target) -> int:
         ev = as_events(events)
         i, n, made = 0, ev.shape[0], 0
-        cur = self._cur
+        # Locals: at 1 kHz readouts with few events each, attribute lookups are a fair part of
+        # the time outside the kernels.
+        ingest, readout, pending = K.ingest, self._readout, K.PENDING
+        xoff, yoff, S, ref, wcur, la, cfg, cur = (self._xoff, self._yoff, self._S, self._ref,
+                                                  self._wcur, self._la, self._cfg, self._cur)
         while i < n:
-            i = K.ingest(ev, i, self._xoff, self._yoff, self._S, self._ref, self._wcur, self._la,
-                         self._cfg, cur)
-            if not cur[K.PENDING]:
+            i = ingest(ev, i, xoff, yoff, S, ref, wcur, la, cfg, cur)
+            if not cur[pending]:
                 break
-            self._readout(target)
+            readout(target)
             made += 1
         return made
 
     def _readout(self, target: Target) -> None:
         """One readout; ``target(t_us)`` says where it goes: (buffer, callback), or (None, None)
         to pass the boundary without materialising it (the state stays exactly the same)."""
-        dest, done = target(int(self._cur[K.R_STEP] + 1) * self._step_us)
-        if dest is self._buf:
-            chw32, patch8 = self._buf_views
-        else:
-            chw32, patch8 = self._views(dest)
-        t0 = time.perf_counter_ns()
-        t_us = K.readout(self._S, self._ref, self._la, self._s4, self._cfg, self._cur, chw32,
+        cur = self._cur
+        dest, done = target((int(cur[R_STEP]) + 1) * self._step_us)
+        chw32, patch8 = self._buf_views if dest is self._buf else self._views(dest)
+        t0 = perf_counter_ns()
+        t_us = K.readout(self._S, self._ref, self._la, self._s4, self._cfg, cur, chw32,
                          patch8, self._values, dest is not None)
         if dest is not None:
-            self.readout_ns[self.n_timed % TIMING_SLOTS] = time.perf_counter_ns() - t0
-            self.n_timed += 1
+            n = self.n_timed
+            self.readout_ns[n % TIMING_SLOTS] = perf_counter_ns() - t0
+            self.n_timed = n + 1
             if done is not None:
-                done(int(t_us), dest)
+                done(t_us, dest)
 
 
     def _views(self, dest: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
