@@ -152,3 +152,39 @@ def test_stream_decoder_split_at_every_byte(tmp_path):
             got = np.concatenate([dec.feed(body[:cut]), dec.feed(body[cut:])])
             dec.close()
             assert np.array_equal(got, ev), (fmt, cut)
+
+
+def test_streaming_across_map_windows_and_without_mmap(tmp_path, monkeypatch):
+    """Blocks come from successive memory maps of the file (windows far smaller than the file
+    here, cutting words and blocks anywhere), and from plain reads where mapping fails or the
+    file grew after it was opened; every way gives the whole read's events."""
+    from edge_ttc.events import reader as R
+
+    rng = np.random.default_rng(4)
+    n = 30_000
+    ev = np.zeros(n, EVENT_DTYPE)
+    ev["t"] = np.sort(rng.integers(0, 2_000_000, n))
+    ev["x"], ev["y"], ev["p"] = rng.integers(0, W, n), rng.integers(0, H, n), rng.integers(0, 2, n)
+    for fmt in ("evt3", "evt2"):
+        path = write_events(tmp_path / f"m.{fmt}.raw", ev, W, H, format=fmt)
+        whole = read_events(path)
+        assert np.array_equal(whole, ev)
+        monkeypatch.setattr(R, "MAP_WINDOW", 3 * 4096 + 5)  # ends off word boundaries
+        for block in (1000, 4096, 9999):
+            got = [b.copy() for b in EventReader(path, block_bytes=block).blocks(reuse=True)]
+            assert np.array_equal(np.concatenate(got), whole), (fmt, block)
+        monkeypatch.undo()
+
+        def no_mmap(*args, **kwargs):
+            raise OSError("cannot map")
+
+        monkeypatch.setattr(R.mmap, "mmap", no_mmap)
+        assert np.array_equal(np.concatenate(list(EventReader(path).blocks())), whole)
+        monkeypatch.undo()
+
+        half = _body_offset(path) + (path.stat().st_size - _body_offset(path)) // 2
+        data = path.read_bytes()
+        path.write_bytes(data[:half])
+        reader = EventReader(path)  # opened on the first half; the rest arrives before reading
+        path.write_bytes(data)
+        assert np.array_equal(np.concatenate(list(reader.blocks())), whole)

@@ -30,6 +30,32 @@ def new_state(width: int, height: int) -> np.ndarray:
 
 
 @nb.njit(cache=True, nogil=True)
+def _cd_run(words, i, end, out, n_out, hi, width, height):
+    """CD words from ``i`` until the first other word (or ``end``), in a loop with nothing else
+    in it: the loop over every word type kept its bounds on the stack.
+    Returns (next word, n_out, events outside the geometry)."""
+    bad = 0
+    while i < end:
+        w = np.int64(words[np.uint64(i)])
+        kind = w >> 28
+        if kind > 0x1:
+            break
+        i += 1
+        x = (w >> 11) & 0x7FF
+        y = w & 0x7FF
+        if x < width and y < height:
+            r = out[np.uint64(n_out)]
+            r.t = hi + ((w >> 22) & 0x3F)
+            r.x = x
+            r.y = y
+            r.p = kind
+            n_out += 1
+        else:
+            bad += 1
+    return i, n_out, bad
+
+
+@nb.njit(cache=True, nogil=True)
 def decode_words(words, start, out, n_out, trig, n_trig, state, counters):
     """Same contract as ``evt3.decode_words`` (one event per word at most)."""
     cap = out.shape[0]
@@ -55,20 +81,12 @@ def decode_words(words, start, out, n_out, trig, n_trig, state, counters):
         while i < end:
             w = np.int64(words[i])
             kind = w >> 28
-            i += 1
             if kind <= 0x1:
-                x = (w >> 11) & 0x7FF
-                y = w & 0x7FF
-                if x < width and y < height:
-                    r = out[n_out]
-                    r.t = hi + ((w >> 22) & 0x3F)
-                    r.x = x
-                    r.y = y
-                    r.p = kind
-                    n_out += 1
-                else:
-                    counters[0] += 1
-            elif kind == 0x8:
+                i, n_out, bad = _cd_run(words, i, end, out, n_out, hi, width, height)
+                counters[0] += bad
+                continue
+            i += 1
+            if kind == 0x8:
                 high = w & 0xFFFFFFF
                 if has_time == 1 and time_high - high >= TIME_HIGH_WRAP_DROP:
                     time_base += 1 << 34

@@ -42,28 +42,60 @@ def new_state(width: int, height: int) -> np.ndarray:
     return state
 
 
-@nb.njit(cache=True, nogil=True, inline="always")
-def _vector(mask, base_x, y, pol, t, width, height, out, n_out, counters):
-    """Events of one VECT_12/VECT_8 word: bit i set means an event at column base_x + i."""
-    if y >= height:
-        while mask:
-            counters[C_OUT_OF_GEOMETRY] += mask & 1
-            mask >>= 1
-        return n_out
-    while mask:
-        if mask & 1:
-            if base_x < width:
-                r = out[n_out]
-                r.t = t
-                r.x = base_x
-                r.y = y
-                r.p = pol
-                n_out += 1
-            else:
-                counters[C_OUT_OF_GEOMETRY] += 1
-        mask >>= 1
-        base_x += 1
-    return n_out
+@nb.njit(cache=True, nogil=True)
+def _run(words, i, end, out, n_out, t_high, time_low, y, base_x, pol, width, height):
+    """The words that fill a TIME_HIGH period (ADDR_Y, ADDR_X, VECT_BASE_X, VECT_12/8,
+    TIME_LOW) from ``i`` until a word of another type or ``end``, in a loop with nothing else
+    in it: the loop over every type kept its state on the stack. ``t_high`` = time base +
+    TIME_HIGH << 12. Returns (next word, n_out, time_low, y, base_x, pol, dropped)."""
+    dropped = 0
+    y_ok = y < height
+    t = t_high + time_low
+    while i < end:
+        w = np.int64(words[np.uint64(i)])
+        kind = w >> 12
+        if kind & 0xD == 0:  # ADDR_Y (0x0) or ADDR_X (0x2), most words: without a branch
+            v = w & 0x7FF
+            is_x = kind >> 1
+            y = y if is_x else v
+            y_ok = y < height
+            # The record is written either way (the room is there); only an event counts.
+            r = out[np.uint64(n_out)]
+            r.t = t
+            r.x = v
+            r.y = y
+            r.p = (w >> 11) & 1
+            ok = is_x & (v < width) & y_ok
+            n_out += ok
+            dropped += is_x - ok
+        elif kind == 0x4 or kind == 0x5:  # VECT_12 / VECT_8: bit k is an event at base + k
+            nbits = 12 if kind == 0x4 else 8
+            mask = w & ((1 << nbits) - 1)
+            bx = base_x
+            while mask:
+                if mask & 1:
+                    if bx < width and y_ok:
+                        r = out[np.uint64(n_out)]
+                        r.t = t
+                        r.x = bx
+                        r.y = y
+                        r.p = pol
+                        n_out += 1
+                    else:
+                        dropped += 1
+                mask >>= 1
+                bx += 1
+            base_x += nbits
+        elif kind == 0x6:  # TIME_LOW
+            time_low = w & 0xFFF
+            t = t_high + time_low
+        elif kind == 0x3:  # VECT_BASE_X
+            base_x = w & 0x7FF
+            pol = (w >> 11) & 1
+        else:
+            break
+        i += 1
+    return i, n_out, time_low, y, base_x, pol, dropped
 
 
 @nb.njit(cache=True, nogil=True)
@@ -85,10 +117,8 @@ def decode_words(words, start, out, n_out, trig, n_trig, state, counters):
     pol = state[S_POL]
     width = state[S_WIDTH]
     height = state[S_HEIGHT]
-    t = time_base + (time_high << 12) + time_low
     i = start
     n = words.shape[0]
-    y_ok = np.int64(y < height)
     dropped = 0
     if has_time == 0:  # no usable time before the first TIME_HIGH
         while i < n and (words[i] >> 12) != 0x8:
@@ -103,43 +133,23 @@ def decode_words(words, start, out, n_out, trig, n_trig, state, counters):
         while i < end:
             w = np.int64(words[i])
             kind = w >> 12
+            if kind <= 0x6 and kind != 0x1:
+                i, n_out, time_low, y, base_x, pol, lost = _run(
+                    words, i, end, out, n_out, time_base + (time_high << 12), time_low, y,
+                    base_x, pol, width, height)
+                dropped += lost
+                continue
             i += 1
-            if kind == 0x2:  # ADDR_X: one event
-                x = w & 0x7FF
-                if x < width and y_ok:
-                    r = out[n_out]
-                    r.t = t
-                    r.x = x
-                    r.y = y
-                    r.p = (w >> 11) & 1
-                    n_out += 1
-                else:
-                    dropped += 1
-            elif kind == 0x0:  # ADDR_Y
-                y = w & 0x7FF
-                y_ok = np.int64(y < height)
-            elif kind == 0x4 or kind == 0x5:  # VECT_12 / VECT_8
-                nbits = 12 if kind == 0x4 else 8
-                n_out = _vector(w & ((1 << nbits) - 1), base_x, y, pol, t, width, height,
-                                out, n_out, counters)
-                base_x += nbits
-            elif kind == 0x6:  # TIME_LOW
-                time_low = w & 0xFFF
-                t = time_base + (time_high << 12) + time_low
-            elif kind == 0x3:  # VECT_BASE_X
-                base_x = w & 0x7FF
-                pol = (w >> 11) & 1
-            elif kind == 0x8:  # TIME_HIGH
+            if kind == 0x8:  # TIME_HIGH
                 high = w & 0xFFF
                 if has_time == 1 and time_high - high >= TIME_HIGH_WRAP_DROP:
                     time_base += 1 << 24
                     counters[C_WRAPS] += 1
                 has_time = 1
                 time_high = high
-                t = time_base + (time_high << 12) + time_low
             elif kind == 0xA:  # EXT_TRIGGER
                 g = trig[n_trig]
-                g.t = t
+                g.t = time_base + (time_high << 12) + time_low
                 g.value = w & 1
                 g.id = (w >> 8) & 0xF
                 n_trig += 1
