@@ -10,6 +10,9 @@ def test_decode_bench_smoke(tmp_path):
         for mode in ("stream", "whole"):
             row = report[fmt][mode]
             assert row["edge_ttc"]["events"] == 20_000
+            assert row.get("fastest_peer") != "edge_ttc_unmapped"
+            if mode == "stream":
+                assert row["edge_ttc_unmapped"]["events"] == 20_000
             for peer in ("faery", "expelliarmus"):
                 assert row[peer] is None or row[peer]["events"] == 20_000
     assert report["streaming_rss"]["file_bytes"] >= 1 << 20

@@ -181,6 +181,8 @@ def test_streaming_across_map_windows_and_without_mmap(tmp_path, monkeypatch):
         monkeypatch.setattr(R.mmap, "mmap", no_mmap)
         assert np.array_equal(np.concatenate(list(EventReader(path).blocks())), whole)
         monkeypatch.undo()
+        plain = EventReader(path, block_bytes=4095, mapped=False)  # the runtime's way
+        assert np.array_equal(np.concatenate(list(plain.blocks())), whole)
 
         half = _body_offset(path) + (path.stat().st_size - _body_offset(path)) // 2
         data = path.read_bytes()

@@ -4,7 +4,9 @@ Everything runs pinned to one core, so the figures are events per second per cor
 is timed in two modes, like against like:
 
 - ``stream``: iterate the file in chunks and touch every chunk (faery's stream, expelliarmus'
-  ``read_chunk``, our ``EventReader.blocks(reuse=True)``);
+  ``read_chunk``, our ``EventReader.blocks(reuse=True)``, which decodes from memory-mapped
+  windows of the file; ``edge_ttc_unmapped`` is the same with plain reads, as the real-time
+  runtime does it, reported beside the others but not a peer);
 - ``whole``: one array with every event (expelliarmus' ``read``, faery's chunks concatenated,
   our ``read_events``), which pays for allocating and faulting in the result.
 
@@ -29,6 +31,7 @@ import numpy as np
 
 from edge_ttc.events import EVENT_DTYPE, EventReader, read_events, write_events
 
+OURS_UNMAPPED = "edge_ttc_unmapped"
 HELP = "decode speed against faery and expelliarmus (one core), and streaming RSS"
 
 REAL = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"
@@ -85,10 +88,11 @@ def _best(fn: Callable[[], int], repeat: int) -> tuple[float, int]:
     return best, n
 
 
-def _ours(path: Path, mode: str) -> Callable[[], int]:
+def _ours(path: Path, mode: str, mapped: bool = True) -> Callable[[], int]:
     if mode == "whole":
         return lambda: read_events(path).size
-    return lambda: sum(b.size for b in EventReader(path, block_bytes=1 << 20).blocks(reuse=True))
+    return lambda: sum(b.size for b in EventReader(path, block_bytes=1 << 20, mapped=mapped)
+                       .blocks(reuse=True))
 
 
 def _faery(path: Path, mode: str) -> Callable[[], int] | None:
@@ -122,13 +126,16 @@ def bench_format(path: Path, fmt: str, repeat: int) -> dict:
         row: dict = {}
         tools = {"edge_ttc": _ours(path, mode), "faery": _faery(path, mode),
                  "expelliarmus": _expelliarmus(path, mode, fmt)}
+        if mode == "stream":  # also the runtime's way: plain reads, no memory map
+            tools[OURS_UNMAPPED] = _ours(path, mode, mapped=False)
         for name, fn in tools.items():
             if fn is None:
                 row[name] = None  # not installed: pip install faery expelliarmus
                 continue
             seconds, n = _best(fn, repeat)
             row[name] = {"mev_s": round(n / seconds / 1e6, 1), "events": n}
-        peers = {k: v["mev_s"] for k, v in row.items() if k != "edge_ttc" and v}
+        peers = {k: v["mev_s"] for k, v in row.items()
+                 if k not in ("edge_ttc", OURS_UNMAPPED) and v}
         if peers:
             fastest = max(peers, key=peers.get)
             row["fastest_peer"] = fastest

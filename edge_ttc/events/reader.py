@@ -280,9 +280,14 @@ class EventReader:
     """
 
     def __init__(self, path: str | os.PathLike, geometry: Geometry = None,
-                 block_bytes: int = BLOCK_BYTES):
+                 block_bytes: int = BLOCK_BYTES, mapped: bool = True):
         self.info = open_recording(path, geometry)
         self.block_bytes = block_bytes
+        # Memory-mapped windows decode faster, but their page faults and unmapping (a TLB
+        # shootdown on every core) land in whatever step happens to be running, so a real-time
+        # loop passes mapped=False. (An A/B of the runtime here showed no difference above
+        # this VM's noise, p50 1.2-2.4 ms either way: the faults are avoided on principle.)
+        self.mapped = mapped
         self.counters: dict[str, int] = {}
         self._triggers = np.empty(0, TRIGGER_DTYPE)
 
@@ -300,7 +305,7 @@ class EventReader:
         step = self.block_bytes
         with open(info.path, "rb") as f:
             pos = info.body_offset
-            for body in _mapped_windows(f, pos, info.size_bytes):
+            for body in _mapped_windows(f, pos, info.size_bytes if self.mapped else pos):
                 for k in range(0, body.size, step):
                     events = dec.feed(body[k:k + step], copy=not reuse)
                     if events.size:

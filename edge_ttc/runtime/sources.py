@@ -77,7 +77,7 @@ class FileSource:
         if repeat < 1:
             raise SourceError(f"repeat must be >= 1, got {repeat}")
         self.path = recording_file(path)
-        self.reader = EventReader(self.path, geometry, block_bytes=block_bytes)
+        self.reader = EventReader(self.path, geometry, block_bytes=block_bytes, mapped=False)
         self.width, self.height = self.reader.info.width, self.reader.info.height
         self.format = self.reader.info.format
         self.repeat, self.align_us = int(repeat), int(align_us)
