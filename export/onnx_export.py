@@ -3,8 +3,9 @@
 The graph is built in two parts. The body (everything after the first pool) is traced by
 ``torch.onnx.export``. The stem is written by hand as integer ONNX nodes the tracer cannot
 produce: the uint8 patch tensor the filterbank readout writes (N, 60, 60, 4, C, 4) is reshaped to
-(N, 3600, 16·C) and multiplied by the stem weights with ``MatMulInteger`` (int8 values stored
-as uint8 with a zero point of 128, see ``_stem_nodes``); the int32 sums
+(N, 3600, 16·C) and multiplied by the stem weights with ``MatMulInteger`` (int8 weights when
+the model's ``stem_qmax`` <= 64, else stored as uint8 with a zero point of 128, see
+``_stem_nodes``); the int32 sums
 are max-pooled 2×2 as integers (the per-channel scale is positive, so pooling first gives the
 same maximum on a quarter of the values), then cast, scaled and biased exactly as
 ``IntStem.forward`` does, as (N, C0, 30, 30) for ``TTCNet.after_pool``. The CHW layout is also
@@ -25,7 +26,7 @@ from onnx import TensorProto, helper, numpy_helper
 
 from edge_ttc import __version__
 from edge_ttc.runtime.contract import CONTRACT_KEY, OUTPUT_NAMES, make_contract
-from edge_ttc.train.model import TTCNet
+from edge_ttc.train.model import U8S8_EXACT_QMAX, TTCNet
 
 DEFAULT_OPSET = 17
 STEM_ZERO_POINT = 128
@@ -78,14 +79,8 @@ def _stem_nodes(net: TTCNet, layout: str, opset: int) -> tuple[list, list]:
     # Patch rows are in (dy, c, dx) order (filterbank.quantise.chw_to_patch4): permute the
     # [O, C, dy, dx] weight to match, giving a (16·C, C0) matrix.
     w = q.permute(0, 2, 1, 3).reshape(c.stem_channels, -1).T.contiguous().numpy()
-    # Weights as uint8 with zero point 128, not int8: on x86 without VNNI, ORT's uint8 x int8
-    # kernel (vpmaddubsw) adds each pair of products into a saturating int16, so 255·127 +
-    # 255·127 came out as 32767 and a trained ball model's τ moved by 3e-4 s. The uint8 x uint8
-    # kernel widens to 16 bits first: exact int32 sums on every CPU.
-    w_u8 = (w.astype(np.int16) + STEM_ZERO_POINT).astype(np.uint8)
     inits = [
-        numpy_helper.from_array(w_u8, "stem_w_u8"),
-        numpy_helper.from_array(np.array(STEM_ZERO_POINT, np.uint8), "stem_w_zero_point"),
+        *_stem_weights(w, c.stem_qmax),
         # stated, not left empty: ORT's symbolic shape inference (int8 export) needs it
         numpy_helper.from_array(np.array(0, np.uint8), "stem_x_zero_point"),
         # per channel over (C0, 30, 30): ORT broadcasts a scalar over a contiguous plane fast,
@@ -110,7 +105,7 @@ def _stem_nodes(net: TTCNet, layout: str, opset: int) -> tuple[list, list]:
         src = "xp"
     nodes += [
         helper.make_node("Reshape", [src, "stem_rows"], ["stem_in"]),
-        helper.make_node("MatMulInteger", ["stem_in", "stem_w_u8", "stem_x_zero_point",
+        helper.make_node("MatMulInteger", ["stem_in", "stem_w", "stem_x_zero_point",
                                            "stem_w_zero_point"],
                          ["stem_acc"]),
         *_pairwise_max("stem_acc", "pool_rows", "stem_rowmax", opset),
@@ -122,6 +117,23 @@ def _stem_nodes(net: TTCNet, layout: str, opset: int) -> tuple[list, list]:
         helper.make_node("Add", ["stem_scaled", "stem_bias"], ["s"]),
     ]
     return nodes, inits
+
+
+def _stem_weights(w: np.ndarray, qmax: int) -> list:
+    """The stem matrix and its zero point, in the form ORT sums exactly on this CPU.
+
+    On x86 without VNNI, ORT's uint8 x int8 kernel (vpmaddubsw) adds each pair of products into
+    a saturating int16: with |q| <= 64 the largest pair, 2·255·64 = 32 640, fits, so int8
+    weights are exact and fast. Full int8 (|q| <= 127: 255·127·2 came out as 32 767, and a
+    trained ball model's τ moved by 3e-4 s) is stored as uint8 with zero point 128 instead:
+    the uint8 x uint8 kernel widens to 16 bits first, exact on every CPU but slower (the dart
+    model 0.60 -> 0.68 ms)."""
+    if qmax <= U8S8_EXACT_QMAX:
+        return [numpy_helper.from_array(w.astype(np.int8), "stem_w"),
+                numpy_helper.from_array(np.array(0, np.int8), "stem_w_zero_point")]
+    return [numpy_helper.from_array((w.astype(np.int16) + STEM_ZERO_POINT).astype(np.uint8),
+                                    "stem_w"),
+            numpy_helper.from_array(np.array(STEM_ZERO_POINT, np.uint8), "stem_w_zero_point")]
 
 
 def _elu_as_max(nodes: list) -> tuple[list, list]:

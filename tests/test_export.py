@@ -71,9 +71,13 @@ def test_integer_stem_graph_matches_torch(opset):
     assert "Elu" not in ops and {"Exp", "Max", "Min"} <= ops  # the vectorised ELU form
 
 
-def test_stem_sums_are_exact_at_their_extremes():
+@pytest.mark.parametrize("qmax, w_type", [(127, "uint8"), (64, "int8")])
+def test_stem_sums_are_exact_at_their_extremes(qmax, w_type):
     """Full-scale weights on full-scale inputs: ORT's uint8 x int8 kernel saturates each pair
-    of products to int16 on CPUs without VNNI (255·127·2 > 32767); the exported stem must not."""
+    of products to int16 on CPUs without VNNI (255·127·2 > 32767); the exported stem must not,
+    whether its weights are full int8 (stored as uint8, zero point 128) or |q| <= 64 (int8)."""
+    import dataclasses
+
     import onnxruntime as ort
     import torch.nn.functional as F
     from onnx import TensorProto, helper
@@ -82,13 +86,16 @@ def test_stem_sums_are_exact_at_their_extremes():
     from export.onnx_export import build_onnx
 
     torch.manual_seed(2)
-    net = TTCNet(SMALL).eval()
+    net = TTCNet(dataclasses.replace(SMALL, stem_qmax=qmax)).eval()
     with torch.no_grad():
-        net.stem.weight[0] = 1.0  # every weight +127 after quantisation
-        net.stem.weight[1] = -1.0  # every weight -127
-        net.stem.weight[2, :, :, 0::2] = 1.0  # +127 / -127 side by side
+        net.stem.weight[0] = 1.0  # every weight +qmax after quantisation
+        net.stem.weight[1] = -1.0  # every weight -qmax
+        net.stem.weight[2, :, :, 0::2] = 1.0  # +qmax / -qmax side by side
         net.stem.weight[2, :, :, 1::2] = -1.0
+    assert int(net.stem.quantised()[0].abs().max()) == qmax
     model = build_onnx(net, load_profile("dart"))
+    w = next(i for i in model.graph.initializer if i.name == "stem_w")
+    assert TensorProto.DataType.Name(w.data_type).lower() == w_type
     model.graph.output.append(helper.make_tensor_value_info("s", TensorProto.FLOAT, None))
     session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
     rng = np.random.default_rng(3)

@@ -6,12 +6,15 @@ The input is the filterbank's uint8 tensor (C × 240 × 240), scaled inside the 
 convolutions, two 2× max-pools and ELU, as in the paper; widths and strides are chosen for the
 runtime's 1 ms budget on a 2-core CPU:
 
-- the **stem** is a 4×4 stride-4 convolution whose weights are int8 by construction (symmetric,
-  per output channel, trained with a straight-through estimator). At the edge it runs as one
-  u8×s8 integer matrix product over the 4×4 patches that the filterbank readout writes
-  directly (``layout="patch4"``), so the 1.15 M-value input is never cast to float. Sums of
-  320 products of ≤ 255 × 127 stay below 2**24, so the float32 convolution used in training
-  computes exactly the same integers;
+- the **stem** is a 4×4 stride-4 convolution whose weights are integers by construction
+  (symmetric, per output channel, |q| ≤ ``stem_qmax``, trained with a straight-through
+  estimator). At the edge it runs as one integer matrix product over the 4×4 patches that the
+  filterbank readout writes directly (``layout="patch4"``), so the 1.15 M-value input is never
+  cast to float. Sums of 320 products of ≤ 255 × 127 stay below 2**24, so the float32
+  convolution used in training computes exactly the same integers. ``stem_qmax`` = 64 (new
+  models) lets the export use onnxruntime's fast uint8 × int8 kernel, which on x86 without VNNI
+  adds pairs of products in a saturating int16: 2 · 255 · 64 = 32 640 fits, 2 · 255 · 127 does
+  not (the export falls back to the slower exact uint8 × uint8 kernel for 127);
 - the **body** works on 60×60 and smaller maps: max-pool, four 3×3 and one 1×1 convolution,
   a second max-pool and a stride-2 convolution, ending on an 8×8 map;
 - the **heads** read the flattened 8×8 map (not a global average: where the object is in the
@@ -35,6 +38,7 @@ from edge_ttc.errors import ConfigError
 
 STEM_KERNEL = 4
 INT8_MAX = 127
+U8S8_EXACT_QMAX = 64  # 2 · 255 · 64 = 32 640 <= 32 767: a saturating int16 pair sum is exact
 
 
 @dataclass(frozen=True)
@@ -54,6 +58,9 @@ class ModelConfig:
     # a far dart appears, one cell spans 90° of θ. 0 = off (checkpoints made before this).
     coord_channels: int = 0
     input_scale: float = 1.0 / 255.0
+    # Largest stem weight magnitude. 127 (int8, what checkpoints without the key were trained
+    # with) or <= U8S8_EXACT_QMAX, which the fast integer kernel sums exactly (see above).
+    stem_qmax: int = INT8_MAX
 
     def __post_init__(self) -> None:
         if self.input_size % (STEM_KERNEL * 4):
@@ -62,6 +69,8 @@ class ModelConfig:
             raise ConfigError(f"widths must be 5 positive channel counts, got {self.widths}")
         if self.coord_channels not in (0, 2):
             raise ConfigError(f"coord_channels must be 0 or 2, got {self.coord_channels}")
+        if not 1 <= self.stem_qmax <= INT8_MAX:
+            raise ConfigError(f"stem_qmax must be 1..{INT8_MAX}, got {self.stem_qmax}")
 
     @property
     def final_size(self) -> int:
@@ -85,10 +94,11 @@ class ModelConfig:
         return cls(**d)
 
 
-def int8_weights(w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Symmetric per-output-channel int8 quantisation: (integer weights as float, scale)."""
-    scale = w.detach().abs().flatten(1).amax(dim=1).clamp_min(1e-12) / INT8_MAX
-    q = torch.round(w / scale.view(-1, 1, 1, 1)).clamp(-INT8_MAX, INT8_MAX)
+def int8_weights(w: torch.Tensor, qmax: int = INT8_MAX) -> tuple[torch.Tensor, torch.Tensor]:
+    """Symmetric per-output-channel quantisation to |q| <= qmax: (integer weights as float,
+    scale)."""
+    scale = w.detach().abs().flatten(1).amax(dim=1).clamp_min(1e-12) / qmax
+    q = torch.round(w / scale.view(-1, 1, 1, 1)).clamp(-qmax, qmax)
     return q, scale
 
 
@@ -99,21 +109,23 @@ class IntStem(nn.Module):
     does. Training sees the rounded weights; gradients pass straight through the rounding.
     """
 
-    def __init__(self, in_channels: int, out_channels: int, input_scale: float):
+    def __init__(self, in_channels: int, out_channels: int, input_scale: float,
+                 qmax: int = INT8_MAX):
         super().__init__()
         self.weight = nn.Parameter(torch.empty(out_channels, in_channels, STEM_KERNEL, STEM_KERNEL))
         self.bias = nn.Parameter(torch.zeros(out_channels))
         self.input_scale = input_scale
+        self.qmax = qmax
         nn.init.kaiming_uniform_(self.weight, a=5**0.5)
 
     def quantised(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(int8 weights (C_out, C_in, 4, 4), per-channel multiplier, bias) for export."""
-        q, scale = int8_weights(self.weight)
+        q, scale = int8_weights(self.weight, self.qmax)
         return q.to(torch.int8), (scale * self.input_scale).float(), self.bias.detach().float()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """``x``: (N, C, H, W), uint8 or float -> (N, C0, H/4, W/4)."""
-        q, scale = int8_weights(self.weight)
+        q, scale = int8_weights(self.weight, self.qmax)
         w_int = self.weight / scale.view(-1, 1, 1, 1)
         w_int = w_int + (q - w_int).detach()  # straight-through estimator
         # The 4×4 stride-4 convolution as one matrix product over non-overlapping patches:
@@ -147,7 +159,7 @@ class TTCNet(nn.Module):
         self.config = config
         c = config
         c1, c2, c3, c4, c5 = c.widths
-        self.stem = IntStem(c.in_channels, c.stem_channels, c.input_scale)
+        self.stem = IntStem(c.in_channels, c.stem_channels, c.input_scale, c.stem_qmax)
         self.conv1 = conv3(c.stem_channels, c1)
         if c.coord_channels:
             # conv1 over [features, coordinates] = conv1(features) + coord_conv(coordinates);
