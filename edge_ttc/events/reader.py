@@ -341,7 +341,9 @@ def _mapped_windows(f, start: int, end: int) -> Iterator[np.ndarray]:
     """The bytes [start, end) of an open file as read-only arrays over successive memory
     maps of ``MAP_WINDOW`` bytes. Decoding straight from the page cache skips readinto's copy
     (EVT 2.0 streaming 480 -> 550 Mev/s); each window is unmapped when its array is dropped,
-    so memory stays bounded. Stops quietly where the file cannot be mapped."""
+    so memory stays bounded. Stops quietly where the file cannot be mapped. (A file cut short
+    by another process while it is mapped would fault on access; recordings are appended to,
+    not truncated, and plain reads, ``mapped=False``, are there for anything else.)"""
     gran = mmap.ALLOCATIONGRANULARITY
     pos = start
     while pos < end:
