@@ -130,7 +130,7 @@ def bench_format(path: Path, fmt: str, repeat: int) -> dict:
             tools[OURS_UNMAPPED] = _ours(path, mode, mapped=False)
         for name, fn in tools.items():
             if fn is None:
-                row[name] = None  # not installed: pip install faery expelliarmus
+                row[name] = None  # not installed: pip install '.[bench]'
                 continue
             seconds, n = _best(fn, repeat)
             row[name] = {"mev_s": round(n / seconds / 1e6, 1), "events": n}

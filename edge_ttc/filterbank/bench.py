@@ -279,7 +279,7 @@ def peer_figures(events: np.ndarray, profile, ours_events_per_s: float) -> dict:
         import tonic
         from tonic.transforms import ToFrame
     except ImportError:
-        return {"peer": None, "peer_note": "tonic not installed (pip install '.[dev]')"}
+        return {"peer": None, "peer_note": "tonic not installed (pip install '.[bench]')"}
     s = profile.sensor
     period = profile.filterbank.readout_period_us
     to_frame = ToFrame(sensor_size=(s.width, s.height, 2), time_window=period)
