@@ -1,7 +1,7 @@
 """Decode speed against faery and expelliarmus, and streaming RSS; prints JSON.
 
 Same as `edge-ttc bench decode --json` (see its --help). Peers are optional:
-`pip install faery expelliarmus`.
+`pip install -e '.[bench]'`.
 """
 
 import sys
