@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from edge_ttc.errors import ConfigError
+
 HELP = "export a checkpoint to ONNX with its contract, check parity against torch"
 
 
@@ -71,6 +73,10 @@ def export(args: argparse.Namespace) -> dict:
     ckpt = load_checkpoint(args.checkpoint)
     profile = profile_from_dict(ckpt.profile, where=args.checkpoint)
     out = Path(args.out) if args.out else Path(args.checkpoint).with_suffix(".onnx")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)  # -o new/dir/model.onnx makes the folder
+    except OSError as exc:
+        raise ConfigError(f"{out}: cannot create its folder: {exc.strerror or exc}") from None
     batch_out = out.with_name(out.stem + ".batch.onnx")
     meta = provenance(ckpt, args.opset, args.threads)
     x = parity_inputs(profile, args.check)

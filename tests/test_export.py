@@ -190,6 +190,19 @@ def test_wrong_models_are_refused(exported, tmp_path, case, match):
     assert "\n" not in str(err.value)
 
 
+def test_export_makes_the_output_folder_or_says_why_not(exported, tmp_path, capsys):
+    from edge_ttc.cli import main
+
+    _, ckpt, _ = exported
+    out = tmp_path / "new" / "dir" / "m.onnx"
+    assert main(["export", str(ckpt), "-o", str(out)]) == 0
+    assert out.is_file() and (out.parent / "m.batch.onnx").is_file()
+    (tmp_path / "afile").write_text("x")
+    assert main(["export", str(ckpt), "-o", str(tmp_path / "afile" / "m.onnx")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot create its folder" in err[0]
+
+
 def test_bad_checkpoints_are_clear_errors(tmp_path):
     (tmp_path / "x.pt").write_bytes(b"garbage")
     with pytest.raises(CheckpointError, match="not a readable"):
