@@ -168,7 +168,7 @@ def test_kernels_are_cached_and_a_second_process_does_not_compile(tmp_path):
     from numba.core.caching import FunctionCache
 
     for fn in (K.ingest, K.readout, K._fold, K._step_weights, K._run, K._run10, K._one,
-               K._offset, K._in_crop):
+               K._offset):
         assert isinstance(fn._cache, FunctionCache), fn
     code = ("import numpy as np\nfrom edge_ttc.events import make_events\n"
             "from edge_ttc.filterbank import FilterBank\n"

@@ -305,7 +305,8 @@ class EventReader:
         step = self.block_bytes
         with open(info.path, "rb") as f:
             pos = info.body_offset
-            for body in _mapped_windows(f, pos, info.size_bytes if self.mapped else pos):
+            windows = _mapped_windows(f, pos, info.size_bytes) if self.mapped else ()
+            for body in windows:
                 for k in range(0, body.size, step):
                     events = dec.feed(body[k:k + step], copy=not reuse)
                     if events.size:

@@ -108,10 +108,11 @@ def ingest(ev, i, xoff, yoff, S, ref, wcur, la, cfg, cur):
             n_out += k
             continue
         if te < win0 or bins_us:
-            if te < win0 and _in_crop(ev[i], xoff, yoff):
+            outside = _one(ev[i], te, win1 - bins_us, step, xoff, yoff, on, S, ref, la, wcur,
+                           NF, bins_us)
+            n_out += outside
+            if te < win0 and not outside:
                 n_late += 1
-            n_out += _one(ev[i], te, win1 - bins_us, step, xoff, yoff, on, S, ref, la, wcur,
-                          NF, bins_us)
             st0 = st1 = 0  # ``_one`` overwrote the cached weights
             i += 1
             continue
@@ -138,18 +139,12 @@ def _offset(e, xoff, yoff, on):
 
 
 @njit(cache=True, nogil=True)
-def _in_crop(e, xoff, yoff):
-    return _offset(e, xoff, yoff, np.uint64(0)) >= 0
-
-
-@njit(cache=True, nogil=True)
 def _run(ev, i, n, t0, t1, xoff, yoff, on, S, wcur, NF):
     """Add events i.. while t0 <= t < t1 (one step, whose weights ``wcur`` holds).
     Returns (next index, events outside the crop)."""
     if NF == 10:
         return _run10(ev, i, n, t0, t1, xoff, yoff, on, S, wcur)
     n_out = 0
-    w = wcur
     while i < n:
         e = ev[np.uint64(i)]
         if not t0 <= e.t < t1:
@@ -161,14 +156,15 @@ def _run(ev, i, n, t0, t1, xoff, yoff, on, S, wcur, NF):
             continue
         base = np.uint64(o)
         for f in range(NF):
-            S[base + np.uint64(f * BLOCK)] += w[f]
+            S[base + np.uint64(f * BLOCK)] += wcur[f]
     return i, n_out
 
 
 @njit(cache=True, nogil=True)
 def _run10(ev, i, n, t0, t1, xoff, yoff, on, S, wcur):
-    """``_run`` for 10 filters, the weights held in scalars: as array elements every store to
-    S (which might alias them, for all the compiler knows) made it load all ten again."""
+    """``_run`` for 10 filters (every profile here), the weights held in scalars: as array
+    elements every store to S (which might alias them, for all the compiler knows) made it
+    load all ten again. The loop head repeats ``_run``'s; sharing it would cost the scalars."""
     w0, w1, w2, w3, w4 = wcur[0], wcur[1], wcur[2], wcur[3], wcur[4]
     w5, w6, w7, w8, w9 = wcur[5], wcur[6], wcur[7], wcur[8], wcur[9]
     n_out = 0
