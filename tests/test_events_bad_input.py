@@ -131,9 +131,12 @@ def test_corrupt_words_are_skipped_and_counted(tmp_path, fmt):
     assert any("corrupt" in str(w.message) for w in caught)
 
 
-def test_events_outside_geometry_dropped_and_counted(tmp_path):
+@pytest.mark.parametrize("fmt", ["evt3", "evt2"])
+def test_events_outside_geometry_dropped_and_counted(tmp_path, fmt):
+    # EVT 2.0 decodes a run optimistically and redoes it when it held such an event: the
+    # events before and after the bad ones in the same run must come out once, in order.
     ev = np.array([(10, 5, 5, 1), (11, 700, 5, 1), (12, 5, 500, 0), (13, 6, 6, 0)], EVENT_DTYPE)
-    path = write_events(tmp_path / "big.raw", ev, 1280, 720)
+    path = write_events(tmp_path / "big.raw", ev, 1280, 720, format=fmt)
     data = path.read_bytes().replace(b"height=720;width=1280", b"height=480;width=640")
     data = data.replace(b"% geometry 1280x720", b"% geometry 640x480")
     (tmp_path / "small.raw").write_bytes(data)

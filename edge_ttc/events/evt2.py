@@ -33,7 +33,39 @@ def new_state(width: int, height: int) -> np.ndarray:
 def _cd_run(words, i, end, out, n_out, hi, width, height):
     """CD words from ``i`` until the first other word (or ``end``), in a loop with nothing else
     in it: the loop over every word type kept its bounds on the stack.
-    Returns (next word, n_out, events outside the geometry)."""
+    Returns (next word, n_out, events outside the geometry).
+
+    Every event is written and the run's largest x and y are kept; only a run that turns out
+    to hold an event outside the geometry is decoded again with a test per event. A branch
+    per event that keeps or drops it costs twice the whole loop (501 vs 746 Mev/s): the
+    output index advances conditionally, so each store needs its address computed."""
+    start, n_start = i, n_out
+    mx = np.int64(0)
+    my = np.int64(0)
+    while i < end:
+        w = np.int64(words[np.uint64(i)])
+        kind = w >> 28
+        if kind > 0x1:
+            break
+        i += 1
+        x = (w >> 11) & 0x7FF
+        y = w & 0x7FF
+        mx = max(mx, x)
+        my = max(my, y)
+        r = out[np.uint64(n_out)]
+        r.t = hi + ((w >> 22) & 0x3F)
+        r.x = x
+        r.y = y
+        r.p = kind
+        n_out += 1
+    if mx < width and my < height:
+        return i, n_out, 0
+    return _cd_run_checked(words, start, end, out, n_start, hi, width, height)
+
+
+@nb.njit(cache=True, nogil=True)
+def _cd_run_checked(words, i, end, out, n_out, hi, width, height):
+    """``_cd_run`` with events outside the geometry dropped and counted."""
     bad = 0
     while i < end:
         w = np.int64(words[np.uint64(i)])
