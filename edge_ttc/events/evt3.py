@@ -43,11 +43,8 @@ def new_state(width: int, height: int) -> np.ndarray:
 
 
 @nb.njit(cache=True, nogil=True)
-def _run(words, i, end, out, n_out, t_high, time_low, y, base_x, pol, width, height):
-    """The words that fill a TIME_HIGH period (ADDR_Y, ADDR_X, VECT_BASE_X, VECT_12/8,
-    TIME_LOW) from ``i`` until a word of another type or ``end``, in a loop with nothing else
-    in it: the loop over every type kept its state on the stack. ``t_high`` = time base +
-    TIME_HIGH << 12. Returns (next word, n_out, time_low, y, base_x, pol, dropped)."""
+def _run_checked(words, i, end, out, n_out, t_high, time_low, y, base_x, pol, width, height):
+    """``_run`` with every ADDR_X event tested against the geometry (dropped and counted)."""
     dropped = 0
     y_ok = y < height
     t = t_high + time_low
@@ -96,6 +93,73 @@ def _run(words, i, end, out, n_out, t_high, time_low, y, base_x, pol, width, hei
             break
         i += 1
     return i, n_out, time_low, y, base_x, pol, dropped
+
+
+@nb.njit(cache=True, nogil=True)
+def _run(words, i, end, out, n_out, t_high, time_low, y, base_x, pol, width, height):
+    """The words that fill a TIME_HIGH period (ADDR_Y, ADDR_X, VECT_BASE_X, VECT_12/8,
+    TIME_LOW) from ``i`` until a word of another type or ``end``, in a loop with nothing else
+    in it: the loop over every type kept its state on the stack. ``t_high`` = time base +
+    TIME_HIGH << 12. Returns (next word, n_out, time_low, y, base_x, pol, dropped).
+
+    ADDR_X events are not tested against the geometry one by one: the run keeps the largest
+    x and y it met, and only a run where one is outside is decoded again by ``_run_checked``
+    (as EVT 2.0's ``_cd_run`` does; the per-event test was a third of the loop's work). Vector
+    events keep their own test: they are few per word and the mask loop branches anyway."""
+    i0, n0, time_low0, y0, base_x0, pol0 = i, n_out, time_low, y, base_x, pol
+    dropped = 0
+    mx = np.int64(0)
+    my = y
+    y_ok = y < height
+    t = t_high + time_low
+    while i < end:
+        w = np.int64(words[np.uint64(i)])
+        kind = w >> 12
+        if kind & 0xD == 0:  # ADDR_Y (0x0) or ADDR_X (0x2), most words: without a branch
+            v = w & 0x7FF
+            is_x = kind >> 1
+            y = y if is_x else v
+            # The record is written either way (the room is there); only an event counts.
+            r = out[np.uint64(n_out)]
+            r.t = t
+            r.x = v
+            r.y = y
+            r.p = (w >> 11) & 1
+            n_out += is_x
+            mx = max(mx, v * is_x)
+            my = max(my, y)
+        elif kind == 0x4 or kind == 0x5:  # VECT_12 / VECT_8: bit k is an event at base + k
+            nbits = 12 if kind == 0x4 else 8
+            mask = w & ((1 << nbits) - 1)
+            bx = base_x
+            y_ok = y < height
+            while mask:
+                if mask & 1:
+                    if bx < width and y_ok:
+                        r = out[np.uint64(n_out)]
+                        r.t = t
+                        r.x = bx
+                        r.y = y
+                        r.p = pol
+                        n_out += 1
+                    else:
+                        dropped += 1
+                mask >>= 1
+                bx += 1
+            base_x += nbits
+        elif kind == 0x6:  # TIME_LOW
+            time_low = w & 0xFFF
+            t = t_high + time_low
+        elif kind == 0x3:  # VECT_BASE_X
+            base_x = w & 0x7FF
+            pol = (w >> 11) & 1
+        else:
+            break
+        i += 1
+    if mx < width and my < height:
+        return i, n_out, time_low, y, base_x, pol, dropped
+    return _run_checked(words, i0, end, out, n0, t_high, time_low0, y0, base_x0, pol0, width,
+                        height)
 
 
 @nb.njit(cache=True, nogil=True)
