@@ -67,7 +67,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def profile_once(args, profile_spec: str, source_spec: str, rate: float, repeat: int,
-                 out: Path, title: str = "") -> dict:
+                 out: Path, title: str = "", source_name: str = "") -> dict:
+    """One profiled run into ``out``. ``source_name`` replaces the source's path in the report
+    (the reference recordings live in a temporary folder that is gone afterwards)."""
     from edge_ttc.runtime import session as S
     from edge_ttc.runtime.infer import model_id
     from edge_ttc.runtime.realtime import machine
@@ -109,9 +111,12 @@ def profile_once(args, profile_spec: str, source_spec: str, rate: float, repeat:
         serial.update(receiver.summary())
     command = "edge-ttc " + " ".join(sys.argv[1:]) if not args.reference else (
         f"edge-ttc profile --reference  # case: {profile.name} at {rate:g} Mev/s")
+    described = source.describe()
+    if source_name:
+        described["path"] = source_name
     report = build_report(result, profile=profile.name, model=_shown(model_path),
                           model_sha256=runner.contract.get("checkpoint_sha256"),
-                          source=source.describe(), machine=m, command=command, serial=serial)
+                          source=described, machine=m, command=command, serial=serial)
     write_reports(out, report, result.rows, title=title or f"{profile.name}: {source_spec}")
     return report
 
@@ -161,7 +166,9 @@ def reference(args: argparse.Namespace) -> int:
                 a.overrides = [*args.overrides, *extra]
                 r = profile_once(a, obj, str(folder), rate, repeat, out / name,
                                  title=f"{obj}, {rate:g} Mev/s background, paced, x{repeat}, "
-                                       f"{variant}")
+                                       f"{variant}",
+                                 source_name=f"simulated {obj}, seed {REFERENCE_SEED}, "
+                                             "default noise")
                 print(_line(r, out / name), flush=True)
                 for bulky in ("frames.jsonl", "alerts.jsonl"):  # counted in latency.json
                     (out / name / bulky).unlink(missing_ok=True)
