@@ -108,9 +108,8 @@ def _run(words, i, end, out, n_out, t_high, time_low, y, base_x, pol, width, hei
     events keep their own test: they are few per word and the mask loop branches anyway."""
     i0, n0, time_low0, y0, base_x0, pol0 = i, n_out, time_low, y, base_x, pol
     dropped = 0
-    mx = np.int64(0)
-    my = y
-    y_ok = y < height
+    mx = np.int64(0)  # largest x and y of the run's ADDR_X events
+    my = np.int64(0)
     t = t_high + time_low
     while i < end:
         w = np.int64(words[np.uint64(i)])
@@ -127,7 +126,7 @@ def _run(words, i, end, out, n_out, t_high, time_low, y, base_x, pol, width, hei
             r.p = (w >> 11) & 1
             n_out += is_x
             mx = max(mx, v * is_x)
-            my = max(my, y)
+            my = max(my, y * is_x)
         elif kind == 0x4 or kind == 0x5:  # VECT_12 / VECT_8: bit k is an event at base + k
             nbits = 12 if kind == 0x4 else 8
             mask = w & ((1 << nbits) - 1)
