@@ -10,6 +10,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from edge_ttc.events.dtype import put_event
+
 S_LAST_T, S_TIME_BASE, S_WIDTH, S_HEIGHT = range(4)
 STATE_SIZE = 4
 RECORD_BYTES = 8
@@ -50,11 +52,7 @@ def decode_words(words, start, out, n_out, trig, n_trig, state, counters):
         x = data & 0x3FFF
         y = (data >> 14) & 0x3FFF
         if x < width and y < height:
-            r = out[n_out]
-            r.t = base + ts
-            r.x = x
-            r.y = y
-            r.p = 1 if (data >> 28) & 0xF else 0
+            put_event(out, n_out, base + ts, x, y, 1 if (data >> 28) & 0xF else 0)
             n_out += 1
         else:
             counters[0] += 1

@@ -4,6 +4,7 @@ Packed (13 bytes per event) so that arrays match what other tools and the refere
 ``shared/data/real`` use. ``t`` is absolute sensor time in microseconds: no reader shifts it.
 """
 
+import numba as nb
 import numpy as np
 
 EVENT_DTYPE = np.dtype([("t", "<i8"), ("x", "<u2"), ("y", "<u2"), ("p", "u1")])
@@ -27,3 +28,14 @@ def make_events(t, x, y, p) -> np.ndarray:
     ev["y"] = y
     ev["p"] = p
     return ev
+
+
+@nb.njit(inline="always")
+def put_event(out, n, t, x, y, p) -> None:
+    """Write event ``n`` of an ``EVENT_DTYPE`` array inside a numba decoder (inlined, so it
+    costs what the four field stores cost)."""
+    r = out[np.uint64(n)]
+    r.t = t
+    r.x = x
+    r.y = y
+    r.p = p

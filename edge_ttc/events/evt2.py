@@ -16,6 +16,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from edge_ttc.events.dtype import put_event
+
 S_HAS_TIME, S_TIME_HIGH, S_TIME_BASE, S_WIDTH, S_HEIGHT = range(5)
 STATE_SIZE = 5
 
@@ -52,11 +54,7 @@ def _cd_run(words, i, end, out, n_out, hi, width, height):
         y = w & 0x7FF
         mx = max(mx, x)
         my = max(my, y)
-        r = out[np.uint64(n_out)]
-        r.t = hi + ((w >> 22) & 0x3F)
-        r.x = x
-        r.y = y
-        r.p = kind
+        put_event(out, n_out, hi + ((w >> 22) & 0x3F), x, y, kind)
         n_out += 1
     if mx < width and my < height:
         return i, n_out, 0
@@ -76,11 +74,7 @@ def _cd_run_checked(words, i, end, out, n_out, hi, width, height):
         x = (w >> 11) & 0x7FF
         y = w & 0x7FF
         if x < width and y < height:
-            r = out[np.uint64(n_out)]
-            r.t = hi + ((w >> 22) & 0x3F)
-            r.x = x
-            r.y = y
-            r.p = kind
+            put_event(out, n_out, hi + ((w >> 22) & 0x3F), x, y, kind)
             n_out += 1
         else:
             bad += 1

@@ -22,6 +22,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from edge_ttc.events.dtype import put_event
+
 # state slots (int64 array carried between chunks)
 S_HAS_TIME, S_TIME_HIGH, S_TIME_BASE, S_TIME_LOW, S_Y, S_BASE_X, S_POL, S_WIDTH, S_HEIGHT = range(9)
 STATE_SIZE = 9
@@ -42,6 +44,24 @@ def new_state(width: int, height: int) -> np.ndarray:
     return state
 
 
+@nb.njit(cache=True, nogil=True, inline="always")
+def _vector(mask, out, n_out, t, base_x, y, pol, width, y_ok):
+    """The events of a VECT_12/VECT_8 mask (bit k: an event at x = base_x + k), those outside
+    the geometry dropped. Returns (n_out, dropped)."""
+    dropped = 0
+    bx = base_x
+    while mask:
+        if mask & 1:
+            if bx < width and y_ok:
+                put_event(out, n_out, t, bx, y, pol)
+                n_out += 1
+            else:
+                dropped += 1
+        mask >>= 1
+        bx += 1
+    return n_out, dropped
+
+
 @nb.njit(cache=True, nogil=True)
 def _run_checked(words, i, end, out, n_out, t_high, time_low, y, base_x, pol, width, height):
     """``_run`` with every ADDR_X event tested against the geometry (dropped and counted)."""
@@ -57,31 +77,15 @@ def _run_checked(words, i, end, out, n_out, t_high, time_low, y, base_x, pol, wi
             y = y if is_x else v
             y_ok = y < height
             # The record is written either way (the room is there); only an event counts.
-            r = out[np.uint64(n_out)]
-            r.t = t
-            r.x = v
-            r.y = y
-            r.p = (w >> 11) & 1
+            put_event(out, n_out, t, v, y, (w >> 11) & 1)
             ok = is_x & (v < width) & y_ok
             n_out += ok
             dropped += is_x - ok
         elif kind == 0x4 or kind == 0x5:  # VECT_12 / VECT_8: bit k is an event at base + k
             nbits = 12 if kind == 0x4 else 8
-            mask = w & ((1 << nbits) - 1)
-            bx = base_x
-            while mask:
-                if mask & 1:
-                    if bx < width and y_ok:
-                        r = out[np.uint64(n_out)]
-                        r.t = t
-                        r.x = bx
-                        r.y = y
-                        r.p = pol
-                        n_out += 1
-                    else:
-                        dropped += 1
-                mask >>= 1
-                bx += 1
+            n_out, lost = _vector(w & ((1 << nbits) - 1), out, n_out, t, base_x, y, pol, width,
+                                  y < height)
+            dropped += lost
             base_x += nbits
         elif kind == 0x6:  # TIME_LOW
             time_low = w & 0xFFF
@@ -119,32 +123,15 @@ def _run(words, i, end, out, n_out, t_high, time_low, y, base_x, pol, width, hei
             is_x = kind >> 1
             y = y if is_x else v
             # The record is written either way (the room is there); only an event counts.
-            r = out[np.uint64(n_out)]
-            r.t = t
-            r.x = v
-            r.y = y
-            r.p = (w >> 11) & 1
+            put_event(out, n_out, t, v, y, (w >> 11) & 1)
             n_out += is_x
             mx = max(mx, v * is_x)
             my = max(my, y * is_x)
         elif kind == 0x4 or kind == 0x5:  # VECT_12 / VECT_8: bit k is an event at base + k
             nbits = 12 if kind == 0x4 else 8
-            mask = w & ((1 << nbits) - 1)
-            bx = base_x
-            y_ok = y < height
-            while mask:
-                if mask & 1:
-                    if bx < width and y_ok:
-                        r = out[np.uint64(n_out)]
-                        r.t = t
-                        r.x = bx
-                        r.y = y
-                        r.p = pol
-                        n_out += 1
-                    else:
-                        dropped += 1
-                mask >>= 1
-                bx += 1
+            n_out, lost = _vector(w & ((1 << nbits) - 1), out, n_out, t, base_x, y, pol, width,
+                                  y < height)
+            dropped += lost
             base_x += nbits
         elif kind == 0x6:  # TIME_LOW
             time_low = w & 0xFFF
