@@ -64,6 +64,7 @@ from firmware_bridge.protocol import Alert
 N_SLOTS = 3  # one being written, one waiting, one being inferred
 TAIL_US = 100  # paced replay: an ingest just before each boundary, so little is left after it
 SPIN_US = 20  # paced replay: the inference thread polls from this long before each boundary
+INFER_THREAD_WARMUP = 20  # model runs per slot on the inference thread before the clock starts
 EARLY_MAX_LATE = 2000  # early readout only while fewer events than this are expected after it
 MODES = ("fast", "paced", "live")
 
@@ -177,6 +178,9 @@ class Loop:
         self.end_reason = ""
         self._prepared = False
         self._events_ema = 0.0  # in-crop events per readout window (decides early readouts)
+        # The ingest thread starts the clock only once the inference thread has run the model
+        # on its own thread (the first run on a new thread took 0.5-0.7 ms against 0.2-0.4).
+        self._infer_warm = threading.Event()
 
     # ---- public ---------------------------------------------------------------------------
 
@@ -196,6 +200,7 @@ class Loop:
         t0 = time.perf_counter_ns()
         with loop_mode():
             if self.workers == 2:
+                self._infer_warm.clear()
                 b = threading.Thread(target=self._guard, args=(self._infer_loop, 1),
                                      name="edge-ttc-infer", daemon=True)
                 b.start()
@@ -241,6 +246,9 @@ class Loop:
                 _signal(self._ready)
 
     def _ingest_loop(self) -> None:
+        if self.workers == 2:  # the clock (wall0 below) starts after the inference warm-up
+            while not self._infer_warm.wait(0.05) and not self._stop:
+                pass
         src, fb, P = self.source, self.fb, self.period
         cur, early = fb._cur, self.early
         skip = _SKIP
@@ -423,10 +431,16 @@ class Loop:
     def _infer_loop(self) -> None:
         spin = self.opts.mode == "paced" and self.spin_us > 0
         clock = time.perf_counter_ns
+        for _ in range(INFER_THREAD_WARMUP):
+            for k in range(N_SLOTS):
+                self.model.run(k)
+        self._infer_warm.set()
         while True:
+            signalled = False
             if spin and self._pending < 0:
-                self._spin_until_ready(clock)
-            self._ready.acquire(True, 0.05)
+                signalled = self._spin_until_ready(clock)
+            if not signalled:
+                self._ready.acquire(True, 0.05)
             with self._mutex:
                 k = self._pending
                 if k >= 0:
@@ -441,19 +455,22 @@ class Loop:
             with self._mutex:
                 self._busy = -1
 
-    def _spin_until_ready(self, clock) -> None:
-        """Paced replay: sleep until just before the next boundary, then poll for its
-        readout instead of sleeping on a lock. Waking a thread on another CPU takes tens of
-        µs here (a virtual machine's IPI); polling costs ~0.1 ms of CPU per step instead."""
+    def _spin_until_ready(self, clock) -> bool:
+        """Paced replay: wait on the signal until just before the next boundary, then poll for
+        its readout instead of sleeping on a lock. Waking a thread on another CPU takes tens of
+        µs here (a virtual machine's IPI); polling costs ~0.1 ms of CPU per step instead.
+        The wait, not a sleep, lets a readout that comes early (the last, partial window at the
+        end of a source) through at once. True: the signal was taken here."""
         due = self._next_due_ns
         if not due:
-            return
+            return False
         dt = due - self.spin_us * 1000 - clock()
-        if dt > 0:
-            time.sleep(dt * 1e-9)
+        if dt > 0 and self._ready.acquire(True, dt * 1e-9):
+            return True
         limit = due + self.budget_ns
         while self._pending < 0 and not self._a_done and not self._stop and clock() < limit:
             time.sleep(0)
+        return False
 
     def _process(self, k: int) -> None:
         """Inference, smoother + policy, frames, timings of slot k's readout."""
