@@ -61,6 +61,19 @@ def provenance(ckpt, opset: int, threads: int) -> dict:
     }
 
 
+def check_input_shape(config, profile, where: str) -> None:
+    """The network's input must be the readout its own profile makes: say so, not a shape
+    inference traceback from deep inside the ONNX graph."""
+    fb = profile.filterbank
+    want = (fb.n_channels, fb.crop[3], fb.crop[2])
+    have = (config.in_channels, config.input_size, config.input_size)
+    if have != want:
+        raise ConfigError(
+            f"{where}: the network takes {have[0]}x{have[1]}x{have[2]} readouts but its profile "
+            f"{profile.name!r} makes {want[0]}x{want[1]}x{want[2]} ([filterbank] crop "
+            f"{list(fb.crop)}); the checkpoint is inconsistent")
+
+
 def export(args: argparse.Namespace) -> dict:
     import onnx
 
@@ -72,6 +85,7 @@ def export(args: argparse.Namespace) -> dict:
 
     ckpt = load_checkpoint(args.checkpoint)
     profile = profile_from_dict(ckpt.profile, where=args.checkpoint)
+    check_input_shape(ckpt.config, profile, args.checkpoint)
     out = Path(args.out) if args.out else Path(args.checkpoint).with_suffix(".onnx")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)  # -o new/dir/model.onnx makes the folder

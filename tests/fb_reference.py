@@ -92,7 +92,9 @@ def random_events(n: int, t0: int, span_us: int, width: int, height: int, seed: 
 
 
 def small_profile(**filterbank):
-    """The dart profile on a 32x24 sensor with a 12x8 crop (fast dense references)."""
-    overrides = {"sensor.width": 32, "sensor.height": 24, "filterbank.crop": [2, 1, 12, 8]}
+    """The dart profile on a 32x24 sensor with a 12x8 crop of 2x2 cells (fast dense
+    references)."""
+    overrides = {"sensor.width": 32, "sensor.height": 24, "filterbank.downscale": 2,
+                 "filterbank.crop": [2, 1, 12, 8]}
     overrides.update({f"filterbank.{k}": v for k, v in filterbank.items()})
     return load_profile("dart", overrides)

@@ -61,7 +61,9 @@ def exported_model(tmp_path_factory, profile: str = "dart") -> Path:
     with _lock(d / f"{profile}.model.lock"):
         if not onnx_path.is_file():
             torch.manual_seed(3)
-            small = ModelConfig(stem_channels=8, widths=(8, 8, 16, 16, 16), head_channels=8,
+            fb = load_profile(profile).filterbank
+            small = ModelConfig(in_channels=fb.n_channels, input_size=fb.crop[2],
+                                stem_channels=8, widths=(8, 8, 16, 16, 16), head_channels=8,
                                 hidden=16)
             ckpt = save_checkpoint(d / f"{profile}.pt", TTCNet(small),
                                    load_profile(profile).to_dict(),

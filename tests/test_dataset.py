@@ -92,7 +92,7 @@ def test_shards_hold_the_contract_arrays(data):
     reader = open_dataset(data)
     z = reader.load_shard(reader.shards("train")[0])
     n = z["x"].shape[0]
-    assert z["x"].dtype == np.uint8 and z["x"].shape == (n, 20, 240, 240)
+    assert z["x"].dtype == np.uint8 and z["x"].shape == (n, 20, 112, 112)
     want = {"tau_s": np.float32, "r_bin": np.int64, "theta_bin": np.int64, "t_us": np.int64,
             "impact_x_m": np.float32, "impact_y_m": np.float32}
     for k, dt in want.items():
@@ -229,7 +229,7 @@ def test_torch_dataset_and_sampler(data):
     ds = ShardDataset(data, "train")
     assert len(ds) == open_dataset(data).n_examples("train")
     x, tau, r, th = ds[0]
-    assert x.dtype == torch.uint8 and tuple(x.shape) == (20, 240, 240)
+    assert x.dtype == torch.uint8 and tuple(x.shape) == (20, 112, 112)
     assert tau.dtype == torch.float32 and r.dtype == torch.int64 and th.dtype == torch.int64
     some = sorted(set(ds.sources.tolist()))[:2]
     part = ShardDataset(data, "train", sources=some)
@@ -246,7 +246,7 @@ def test_torch_dataset_and_sampler(data):
     assert np.concatenate(list(sampler)).tolist() != flat.tolist()
     loader = torch.utils.data.DataLoader(ds, batch_sampler=sampler)
     for xb, taub, _, _ in loader:
-        assert xb.shape[1:] == (20, 240, 240) and xb.shape[0] == taub.shape[0]
+        assert xb.shape[1:] == (20, 112, 112) and xb.shape[0] == taub.shape[0]
         assert ds.open_shards <= ds.cache_shards
 
     ranks = [list(ShardBatchSampler(ds, 16, True, 3, rank=k, world=2)) for k in range(2)]

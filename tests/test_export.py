@@ -18,8 +18,8 @@ from edge_ttc.runtime.model import ModelRunner  # noqa: E402
 from edge_ttc.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint  # noqa: E402
 from edge_ttc.train.model import ModelConfig, TTCNet  # noqa: E402
 
-SMALL = ModelConfig(stem_channels=8, widths=(8, 8, 16, 16, 16), head_channels=8, hidden=16,
-                    coord_channels=2)
+SMALL = ModelConfig(input_size=112, stem_channels=8, widths=(8, 8, 16, 16, 16), head_channels=8,
+                    hidden=16, coord_channels=2)
 
 
 @pytest.fixture(scope="module")
@@ -60,8 +60,8 @@ def test_integer_stem_graph_matches_torch(opset):
     model = build_onnx(net, load_profile("dart"), opset=opset)
     session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
     rng = np.random.default_rng(0)
-    x = (rng.random((1, 20, 240, 240)) < 0.05).astype(np.uint8) * rng.integers(
-        0, 256, (1, 20, 240, 240), dtype=np.uint8)
+    x = (rng.random((1, 20, 112, 112)) < 0.05).astype(np.uint8) * rng.integers(
+        0, 256, (1, 20, 112, 112), dtype=np.uint8)
     tau, p_r, p_theta = net.predict(torch.from_numpy(x))
     got = session.run(None, {"x": chw_to_patch4(x[0])[None]})
     assert abs(got[0][0] - tau.item()) <= 1e-5
@@ -99,8 +99,8 @@ def test_stem_sums_are_exact_at_their_extremes(qmax, w_type):
     model.graph.output.append(helper.make_tensor_value_info("s", TensorProto.FLOAT, None))
     session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
     rng = np.random.default_rng(3)
-    for x in (np.full((1, 20, 240, 240), 255, np.uint8),
-              rng.integers(200, 256, (1, 20, 240, 240), dtype=np.uint8)):
+    for x in (np.full((1, 20, 112, 112), 255, np.uint8),
+              rng.integers(200, 256, (1, 20, 112, 112), dtype=np.uint8)):
         with torch.no_grad():
             want = F.max_pool2d(net.stem(torch.from_numpy(x)), 2).numpy()
         got = session.run(None, {"x": chw_to_patch4(x[0])[None]})[-1]
@@ -134,7 +134,7 @@ def test_contract_is_in_the_metadata(exported):
     c = json.loads(props[CONTRACT_KEY])
     assert c["profile"] == "dart" and c["filterbank"]["readout_period_us"] == 1000
     assert c["input"] == {"name": "x", "dtype": "uint8", "layout": "patch4",
-                          "shape": [1, 60, 60, 4, 20, 4]}
+                          "shape": [1, 28, 28, 4, 20, 4]}
     assert c["checkpoint_sha256"] == load_checkpoint(ckpt).sha256
     assert c["dataset_hash"] == "test" and c["opset"] == 17
 
@@ -142,8 +142,8 @@ def test_contract_is_in_the_metadata(exported):
 def test_runner_reads_the_session_and_runs(exported):
     d, _, _ = exported
     runner = ModelRunner(d / "ckpt.onnx", load_profile("dart"))
-    assert runner.input_shape == [1, 60, 60, 4, 20, 4] and runner.input_dtype is np.uint8
-    tau, p_r, p_theta = runner.run(np.zeros((1, 60, 60, 4, 20, 4), np.uint8))
+    assert runner.input_shape == [1, 28, 28, 4, 20, 4] and runner.input_dtype is np.uint8
+    tau, p_r, p_theta = runner.run(np.zeros((1, 28, 28, 4, 20, 4), np.uint8))
     assert tau.shape == (1,) and p_r.shape == (1, 4) and p_theta.shape == (1, 12)
 
 
@@ -215,6 +215,20 @@ def test_bad_checkpoints_are_clear_errors(tmp_path):
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1
 
 
+def test_a_network_sized_for_another_readout_is_a_clear_error(tmp_path, capsys):
+    """A 240x240 network saved with the 112x112 dart profile: one line naming both shapes."""
+    import dataclasses
+
+    from edge_ttc.cli import main
+
+    ckpt = save_checkpoint(tmp_path / "big.pt", TTCNet(dataclasses.replace(SMALL, input_size=240)),
+                           load_profile("dart").to_dict(), meta={"dataset_hash": "test"})
+    assert main(["export", str(ckpt), "-o", str(tmp_path / "big.onnx")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "20x240x240" in err[0] and "20x112x112" in err[0]
+    assert not (tmp_path / "big.onnx").exists()
+
+
 def test_int8_model_is_written_and_honours_the_contract(exported, tmp_path):
     _, ckpt, _ = exported
     out = tmp_path / "m.onnx"
@@ -230,7 +244,7 @@ def test_int8_model_is_written_and_honours_the_contract(exported, tmp_path):
     assert any(n.op_type == "QuantizeLinear" for n in model.graph.node)
     assert {n.op_type for n in model.graph.node} >= {"MatMulInteger", "Softmax"}
     runner = ModelRunner(q["path"], load_profile("dart"))
-    tau, _, p_theta = runner.run(np.zeros((1, 60, 60, 4, 20, 4), np.uint8))
+    tau, _, p_theta = runner.run(np.zeros((1, 28, 28, 4, 20, 4), np.uint8))
     assert np.isfinite(tau).all() and np.allclose(p_theta.sum(), 1.0, atol=1e-5)
 
 

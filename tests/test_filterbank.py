@@ -142,7 +142,7 @@ def test_quantisation_rule_on_single_events():
     assert q[1, 0, 2, 3] == math.floor((1 - a0) * a0 ** (t[1] // 200 - 1 - 12350) * fb.scale[0]
                                        + 0.5)
     # Saturation: a hot pixel.
-    hot = make_events(np.full(500, 1000), np.full(500, 10), np.full(500, 6), np.ones(500))
+    hot = make_events(np.full(5000, 1000), np.full(5000, 10), np.full(5000, 6), np.ones(5000))
     _, qh, _ = filter_values(hot, profile)
     assert qh[0, 10, 2, 3] == 255
 

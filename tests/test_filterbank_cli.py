@@ -46,7 +46,7 @@ def test_npz_and_png(recording, tmp_path, capsys):
     events = read_events(recording)
     t_ref, x_ref = render(events, "dart")
     with np.load(out) as z:
-        assert z["x"].dtype == np.uint8 and z["x"].shape == (t_ref.size, 20, 240, 240)
+        assert z["x"].dtype == np.uint8 and z["x"].shape == (t_ref.size, 20, 112, 112)
         assert z["t_us"].dtype == np.int64
         np.testing.assert_array_equal(z["t_us"], t_ref)
         assert z["x"].tobytes() == x_ref.tobytes()
@@ -55,9 +55,9 @@ def test_npz_and_png(recording, tmp_path, capsys):
     pngs = sorted(png.glob("readout_*us.png"))
     assert len(pngs) == 3
     img = read_png(pngs[-1])
-    assert img.shape == (2 * 240 + 4, 10 * 240 + 9 * 4)
-    np.testing.assert_array_equal(img[:240, :240], x_ref[-1, 0])  # OFF τ=200 µs, top left
-    np.testing.assert_array_equal(img[244:, -240:], x_ref[-1, 19])  # ON τ=0.5 s, bottom right
+    assert img.shape == (2 * 112 + 4, 10 * 112 + 9 * 4)
+    np.testing.assert_array_equal(img[:112, :112], x_ref[-1, 0])  # OFF τ=200 µs, top left
+    np.testing.assert_array_equal(img[116:, -112:], x_ref[-1, 19])  # ON τ=0.5 s, bottom right
     names = json.loads((png / "channels.json").read_text())["rows"]
     assert names[0][0] == "OFF_tau200us" and names[1][-1] == "ON_tau500000us"
 
@@ -68,7 +68,7 @@ def test_bins477_through_overrides(recording, tmp_path):
                  "--set", "filterbank.representation=bins477",
                  "--set", "filterbank.scale=[16, 16]", "--out", str(out)]) == 0
     with np.load(out) as z:
-        assert z["x"].shape[1:] == (2, 240, 240) and z["x"].any()
+        assert z["x"].shape[1:] == (2, 112, 112) and z["x"].any()
         assert np.all(np.diff(z["t_us"]) == 3000)
 
 

@@ -56,7 +56,7 @@ def test_random_chunks_equal_render(name):
     profile = load_profile(name)
     events = jittered(random_events(200_000, 3_000_000, 40_000, 640, 480, seed=1), rng)
     ref = render(events, profile)
-    assert ref[1].shape[1:] == (20, 240, 240) and ref[1].any()
+    assert ref[1].shape[1:] == (20, 112, 112) and ref[1].any()
     t, x, fb = stream(events, profile, rng)
     assert_identical((t, x), ref)
     assert fb.counters["late"] > 0  # the jitter did cross readout boundaries
@@ -144,7 +144,8 @@ def test_recording_file_streamed_from_bytes(tmp_path):
 
 @pytest.mark.parametrize("name, overrides", [
     ("roscodecs_evt3_1280x720_triggers.raw",
-     {"sensor.width": 1280, "sensor.height": 720, "filterbank.crop": [200, 60, 240, 240]}),
+     {"sensor.width": 1280, "sensor.height": 720, "filterbank.downscale": 2,
+      "filterbank.crop": [200, 60, 240, 240]}),
     ("expelliarmus_evt3_gen41_219596ev.raw",
      {"sensor.width": 1280, "sensor.height": 720, "filterbank.downscale": 3,
       "filterbank.crop": [93, 0, 240, 240]}),

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from edge_ttc.errors import ConfigError
-from edge_ttc.filterbank.quantise import burst_peak, burst_scales
+from edge_ttc.filterbank.quantise import burst_peak, burst_scales, reference_burst_events
 from edge_ttc.profiles import (
     FilterbankConfig,
     Profile,
@@ -30,10 +30,10 @@ def test_bundled_profiles_by_name_path_and_object():
     assert load_profile(str(REPO / "profiles" / "dart.toml")) == dart
     assert load_profile(dart) is dart
     fb = dart.filterbank
-    assert (fb.step_us, fb.readout_period_us, fb.downscale) == (200, 1000, 2)
+    assert (fb.step_us, fb.readout_period_us, fb.downscale) == (200, 1000, 4)
     assert fb.taus_us == tuple(float(t) for t in TAUS)
-    assert fb.crop == (40, 0, 240, 240)
-    assert fb.shape == (20, 240, 240)
+    assert fb.crop == (24, 4, 112, 112)
+    assert fb.shape == (20, 112, 112)
     assert fb.channel_order == "polarity-major" and fb.representation == "exp"
     assert fb.channel_names()[0] == "OFF_tau200us" and fb.channel_names()[10] == "ON_tau200us"
     ball = load_profile("ball")
@@ -50,9 +50,10 @@ def test_profiles_are_frozen():
 def test_scales_are_the_documented_burst_rule(name, period):
     """The TOML comment says how the scales were made; hold it to that."""
     fb = load_profile(name).filterbank
-    assert fb.scale == burst_scales(TAUS, 200, 24, period)
+    events = reference_burst_events(fb.downscale)
+    assert fb.scale == burst_scales(TAUS, 200, events, period)
     # The reference burst reads 255 (give or take the 4-digit rounding: 5e-4) in every channel.
-    peak = burst_peak(TAUS, 200, 24, period)
+    peak = burst_peak(TAUS, 200, events, period)
     assert all(abs(p * s - 255) <= 255 * 5e-4 for p, s in zip(peak, fb.scale[:10], strict=True))
 
 
@@ -83,14 +84,14 @@ def test_unknown_keys_name_the_key_and_the_file(tmp_path, edit, words):
 @pytest.mark.parametrize("edit, words", [
     (("step_us = 200", "step_us = 200.5"), ["step_us", "integer"]),
     (("step_us = 200", "step_us = true"), ["step_us", "integer"]),
-    (("downscale = 2", 'downscale = "2"'), ["downscale", "integer"]),
-    (("crop = [40, 0, 240, 240]", "crop = [40, 0, 240]"), ["crop", "4 values"]),
+    (("downscale = 4", 'downscale = "4"'), ["downscale", "integer"]),
+    (("crop = [24, 4, 112, 112]", "crop = [24, 4, 112]"), ["crop", "4 values"]),
     (("readout_period_us = 1000", "readout_period_us = 1100"), ["multiple of step_us"]),
-    (("crop = [40, 0, 240, 240]", "crop = [40, 0, 242, 240]"), ["multiple of 4"]),
-    (("crop = [40, 0, 240, 240]", "crop = [100, 0, 240, 240]"), ["does not fit"]),
+    (("crop = [24, 4, 112, 112]", "crop = [24, 4, 114, 112]"), ["multiple of 4"]),
+    (("crop = [24, 4, 112, 112]", "crop = [60, 4, 112, 112]"), ["does not fit"]),
     (('representation = "exp"', 'representation = "voxels"'), ["voxels"]),
     (('channel_order = "polarity-major"', 'channel_order = "tau-major"'), ["tau-major"]),
-    (("scale = [53.49,", "scale = [-1.0,"), ["positive"]),
+    (("scale = [13.37,", "scale = [-1.0,"), ["positive"]),
     (("taus_us = [200,", "taus_us = [10,"), ["readout_period_us", "float32"]),
     (("step_us = 200\n", ""), ["missing", "step_us"]),
 ])
@@ -108,7 +109,7 @@ def test_scale_length_must_match_the_representation():
         load_profile("dart", {"filterbank.representation": "bins477"})
     p = load_profile("dart", {"filterbank.representation": "bins477",
                               "filterbank.scale": [16, 16]})
-    assert p.filterbank.shape == (2, 240, 240) and p.filterbank.bins_us == 477
+    assert p.filterbank.shape == (2, 112, 112) and p.filterbank.bins_us == 477
     assert p.filterbank.channel_names() == ["OFF_bin477us", "ON_bin477us"]
 
 

@@ -128,8 +128,8 @@ def test_quick_training_end_to_end_loss_falls_and_logs_are_well_formed():
     assert c.meta["dataset_hash"] == dataset_hash(U.dataset("dart"))
     assert c.meta["epoch"] == best and c.config.in_channels == 20
     assert c.meta["validation"]["val_score"] == epochs[best - 1]["val_score"]
-    x = torch.zeros(1, 20, 240, 240, dtype=torch.uint8)
-    assert c.model(x)[0].shape == (1,)
+    x = torch.zeros(1, 20, 112, 112, dtype=torch.uint8)
+    assert c.config.input_size == 112 and c.model(x)[0].shape == (1,)
 
 
 def test_resume_continues_the_same_run(tmp_path):

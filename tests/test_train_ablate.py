@@ -14,9 +14,12 @@ def test_no_filterbank_is_two_channels_of_477us_counts_with_a_matching_scale(tmp
     dart = load_profile("dart")
     p = A.variant_profile(dart, "no_filterbank")
     assert p.filterbank.representation == "bins477" and p.filterbank.n_channels == 2
-    # the reference burst (24 events over one 1 ms readout) puts 11.4 events in a bin: q = 255
-    assert p.filterbank.scale[0] == pytest.approx(255 / (24 * 0.477), rel=1e-3)
-    assert A.bins_scale(load_profile("ball")) == pytest.approx(255 / (24 * 0.159), rel=1e-3)
+    # the reference burst (96 events in a 4x4 cell over one 1 ms readout) puts 45.8 events in a
+    # bin: q = 255
+    assert p.filterbank.scale[0] == pytest.approx(255 / (96 * 0.477), rel=1e-3)
+    assert A.bins_scale(load_profile("ball")) == pytest.approx(255 / (96 * 0.159), rel=1e-3)
+    paper = load_profile("dart", {"filterbank.downscale": 2, "filterbank.crop": [40, 0, 240, 240]})
+    assert A.bins_scale(paper) == pytest.approx(255 / (24 * 0.477), rel=1e-3)
     assert A.variant_profile(dart, "full") is dart
     assert A.variant_profile(dart, "no_augmentation") is dart
     with pytest.raises(A.AblationError):

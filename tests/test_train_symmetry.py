@@ -98,7 +98,7 @@ def test_batch_transform_is_seeded_and_leaves_its_input_alone():
 
 def test_symmetry_needs_a_centred_square_crop():
     check_profile(load_profile("dart"), "d4")
-    off = load_profile("dart", {"filterbank.crop": [0, 0, 240, 240]})
+    off = load_profile("dart", {"filterbank.crop": [0, 0, 112, 112]})
     with pytest.raises(ConfigError, match="centred"):
         check_profile(off, "d4")
     check_profile(off, "none")

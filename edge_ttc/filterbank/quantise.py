@@ -26,6 +26,14 @@ def quantise(y: np.ndarray, scale, axis: int = 0) -> np.ndarray:
     return np.minimum(QMAX, np.floor(y * s + 0.5)).astype(np.uint8)
 
 
+EDGE_EVENTS_PER_PIXEL = 6  # an object edge crossing a pixel: the profiles' reference burst
+
+
+def reference_burst_events(downscale: int) -> int:
+    """Events of the reference burst: an edge crossing one downscaled cell of downscale² pixels."""
+    return EDGE_EVENTS_PER_PIXEL * downscale**2
+
+
 def burst_peak(taus_us, step_us: int, events: float, duration_us: int) -> np.ndarray:
     """Peak of each filter's response to ``events`` events spread evenly over ``duration_us``
     (whole steps) in one pixel, from zero state: the exact recursion, in float64."""

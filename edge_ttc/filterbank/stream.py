@@ -232,7 +232,7 @@ def _config_array(profile: Profile) -> np.ndarray:
 
 def _offset_tables(profile: Profile) -> tuple[np.ndarray, np.ndarray]:
     """Sensor x (y) -> offset in the state of the downscaled, cropped column (row); -1 outside
-    the crop. Downscaling before filtering equals 2x2-summing after it: the filter is linear."""
+    the crop. Downscaling before filtering equals block-summing after it: the filter is linear."""
     fb = profile.filterbank
     x0, y0, w, h = fb.crop
     d, cb = fb.downscale, fb.n_channels * K.BLOCK

@@ -32,7 +32,6 @@ from edge_ttc.train.metrics import PAPER_ABLATION_RATIOS
 
 VARIANTS = ("full", "no_filterbank", "no_augmentation")
 RATIO_KEYS = ("r_err_mm", "theta_err_deg", "ttc_median_pct")
-REFERENCE_BURST_EVENTS = 24  # the profiles' reference burst (filterbank.quantise.burst_scales)
 BINS_US = 477
 MAX_EPOCHS = 400  # bound on the no-augmentation run's epochs under equal_steps
 
@@ -59,9 +58,13 @@ class AblationPlan:
 
 
 def bins_scale(profile) -> float:
-    """uint8 scale of the 477 µs counts: the reference burst (24 events over one readout period)
-    puts 24·477/period events in a bin, which maps to 255, as the filter channels' scales do."""
-    per_bin = REFERENCE_BURST_EVENTS * BINS_US / profile.filterbank.readout_period_us
+    """uint8 scale of the 477 µs counts: the reference burst (n events over one readout period,
+    ``reference_burst_events``) puts n·477/period events in a bin, which maps to 255, as the
+    filter channels' scales do."""
+    from edge_ttc.filterbank.quantise import reference_burst_events
+
+    fb = profile.filterbank
+    per_bin = reference_burst_events(fb.downscale) * BINS_US / fb.readout_period_us
     return float(f"{255.0 / per_bin:.4g}")
 
 

@@ -2,22 +2,24 @@
 
 Read it top to bottom: config, the integer stem, the body, the heads.
 
-The input is the filterbank's uint8 tensor (C × 240 × 240), scaled inside the model. Seven
+The input is the filterbank's uint8 tensor (C × S × S: 20 × 112 × 112 with the bundled profiles'
+4×4-pixel cells, 20 × 240 × 240 with the paper's 2×2), scaled inside the model. Seven
 convolutions, two 2× max-pools and ELU, as in the paper; widths and strides are chosen for the
 runtime's 1 ms budget on a 2-core CPU:
 
 - the **stem** is a 4×4 stride-4 convolution whose weights are integers by construction
   (symmetric, per output channel, |q| ≤ ``stem_qmax``, trained with a straight-through
   estimator). At the edge it runs as one integer matrix product over the 4×4 patches that the
-  filterbank readout writes directly (``layout="patch4"``), so the 1.15 M-value input is never
-  cast to float. Sums of 320 products of ≤ 255 × 127 stay below 2**24, so the float32
+  filterbank readout writes directly (``layout="patch4"``), so the input is never cast to
+  float. Sums of 320 products of ≤ 255 × 127 stay below 2**24, so the float32
   convolution used in training computes exactly the same integers. ``stem_qmax`` = 64 (new
   models) lets the export use onnxruntime's fast uint8 × int8 kernel, which on x86 without VNNI
   adds pairs of products in a saturating int16: 2 · 255 · 64 = 32 640 fits, 2 · 255 · 127 does
   not (the export falls back to the slower exact uint8 × uint8 kernel for 127);
-- the **body** works on 60×60 and smaller maps: max-pool, four 3×3 and one 1×1 convolution,
-  a second max-pool and a stride-2 convolution, ending on an 8×8 map;
-- the **heads** read the flattened 8×8 map (not a global average: where the object is in the
+- the **body** works on the stem's S/4 × S/4 map and smaller: max-pool, four 3×3 and one 1×1
+  convolution, a second max-pool and a stride-2 convolution, ending on an S/32 map (4×4 at
+  S = 112, 8×8 at 240);
+- the **heads** read the flattened last map (not a global average: where the object is in the
   image is what the impact point depends on) through one shared hidden layer: τ (seconds, a
   regression), and logits over the 4 R bins and 12 θ bins.
 

@@ -2,7 +2,7 @@
 
 The profiles' crop is a square centred on the principal point, so mirroring the crop about its
 vertical or horizontal midline, or transposing it, is exactly what the sensor would have seen
-had the whole scene been mirrored or rotated about the optical axis (the 2×2 downscale blocks
+had the whole scene been mirrored or rotated about the optical axis (the downscale blocks
 map onto blocks; events outside the crop stay outside). The labels follow in closed form:
 
     mirror u (X → −X):  θ → 180° − θ      mirror v (Y → −Y):  θ → −θ
