@@ -112,11 +112,12 @@ _CPU = {"lr": 1e-3, "lr_final_fraction": 0.05, "symmetry": "d4", "tau_loss": "ms
 
 PRESETS: dict[str, TrainConfig] = {
     # On the profiles' 20×112×112 readouts. ~26 000 training examples (1 000 shots, every 2nd
-    # readout, one augmented copy each): 20 epochs of ~1.9 min with one torch thread, 37.5 min.
+    # readout, one augmented copy each): 20 epochs of ~1.9 min with one torch thread, 38.0 min.
     # (On the paper's 20×240×240 an epoch of 2/3 as many examples took 5.5 min: 8 fitted.)
     "dart": TrainConfig(epochs=20, **_CPU, model=ModelOverrides(coord_channels=2)),
     # ~52 000 training examples (800 drops, every 2nd 3 ms readout, one augmented copy each):
-    # 11 epochs of ~3.8 min with one torch thread; τ reaches 0.35 s, hence the larger τ unit.
+    # 11 epochs of ~3.7 min with one torch thread, 40.6 min; τ reaches 0.35 s, hence the larger
+    # τ unit.
     "ball": TrainConfig(epochs=11, **_CPU,
                         model=ModelOverrides(tau_scale_s=0.2, coord_channels=2)),
     # CI: a narrow network and a small batch so a few hundred examples train in seconds.
