@@ -259,6 +259,7 @@ class Loop:
         if t_first is None:
             self.end_reason = "empty source"
             return
+        read_ahead = getattr(src, "read_ahead", None) if paced else None
         b = (t_first // P + 1) * P
         s0, wall0, speed = t_first, clock(), self.opts.speed
         ns_per_us = 1000.0 / speed
@@ -346,6 +347,8 @@ class Loop:
             self.sensor_span_us = b - t_first
             if paced:
                 self._next_due_ns = int(wall0 + (b - s0) * ns_per_us)
+                if read_ahead is not None:
+                    read_ahead(b)
             if t_stop is not None and b > t_stop:
                 self.end_reason = "max seconds"
                 return

@@ -83,6 +83,9 @@ class FileSource:
         self.repeat, self.align_us = int(repeat), int(align_us)
         self._gen = None
         self._blk, self._pos = _EMPTY, 0
+        self._ahead: np.ndarray | None = None  # a block decoded by read_ahead, not yet current
+        self._drained = False  # read_ahead found the end: nothing after the current block
+        self._rest = np.zeros(1 << 12, EVENT_DTYPE)  # read_ahead's copy of the current rest
         self._lap, self._offset, self._span = 0, 0, 0
         self._t_first: int | None = None
         self._t_last = -(1 << 62)
@@ -99,7 +102,8 @@ class FileSource:
         return {"kind": "file", "path": str(self.path), "format": self.format,
                 "geometry": [self.width, self.height], "repeat": self.repeat}
 
-    def _next_block(self) -> bool:
+    def _decode(self) -> np.ndarray | None:
+        """The next non-empty block, lap offset applied; None after the last lap."""
         while True:
             if self._gen is None:
                 self._gen = self.reader.blocks(reuse=True)
@@ -107,8 +111,7 @@ class FileSource:
             if blk is None:
                 self._end_lap()
                 if self._lap >= self.repeat:
-                    self.at_end = True
-                    return False
+                    return None
                 continue
             if blk.size == 0:
                 continue
@@ -118,9 +121,38 @@ class FileSource:
                 self._t_first = int(blk["t"][0])
             if self._lap == 0:
                 self._t_last = max(self._t_last, int(blk["t"].max()))
-            self._blk, self._pos = blk, 0
             self.events_read += blk.size
-            return True
+            return blk
+
+    def _next_block(self) -> bool:
+        blk, self._ahead = self._ahead, None
+        if blk is None and not self._drained:
+            blk = self._decode()
+        if blk is None:
+            self.at_end = True
+            return False
+        self._blk, self._pos = blk, 0
+        return True
+
+    def read_ahead(self, until_us: int) -> None:
+        """Decode the next block now if the current one ends before ``until_us``.
+
+        The paced loop calls this just after a boundary, in the step's slack; otherwise the
+        decode (0.04-0.1 ms, a lap's re-open 0.15 ms) falls wherever the block runs out, often
+        in the last slice before the next boundary, on the critical path. The reader reuses
+        its buffer, so the current block's undelivered rest is copied out first."""
+        if self._ahead is not None or self._drained or self.at_end:
+            return
+        blk, pos = self._blk, self._pos
+        n = blk.shape[0] - pos
+        if n and int(blk["t"][blk.shape[0] - 1]) >= until_us:
+            return
+        if n > self._rest.shape[0]:
+            self._rest = np.zeros(2 * n, EVENT_DTYPE)
+        self._rest[:n] = blk[pos:]
+        self._blk, self._pos = self._rest[:n], 0
+        self._ahead = self._decode()
+        self._drained = self._ahead is None
 
     def _end_lap(self) -> None:
         for k, v in self.reader.counters.items():
@@ -462,6 +494,11 @@ class BackgroundSource:
 
     def t_next(self) -> int | None:
         return self.inner.t_next()
+
+    def read_ahead(self, until_us: int) -> None:
+        fn = getattr(self.inner, "read_ahead", None)
+        if fn is not None:
+            fn(until_us)
 
     def buffered_until(self) -> int:
         return self.inner.buffered_until()
