@@ -24,7 +24,7 @@ from edge_ttc.runtime.sources import BackgroundSource, Burst, FileSource, Stream
 SETS = [a for s in ALWAYS_ALERT for a in ("--set", s)]
 
 
-def _drain(src, step_us: int = 1000) -> np.ndarray:
+def _drain(src, step_us: int = 1000, after_step=None) -> np.ndarray:
     parts, t = [], src.t_next()
     while not src.at_end:
         t += step_us
@@ -32,6 +32,8 @@ def _drain(src, step_us: int = 1000) -> np.ndarray:
             parts.append(src.next_chunk(t).copy())
             if src.caught_up or src.at_end:
                 break
+        if after_step is not None:
+            after_step(t)
     return np.concatenate(parts)
 
 
@@ -182,20 +184,17 @@ def test_read_ahead_changes_no_event(dart_recording, every):
     deliver the same events in the same order as decoding on demand, across lap ends."""
     want = _drain(FileSource(dart_recording, repeat=3, block_bytes=4096), step_us=700)
     src = FileSource(dart_recording, repeat=3, block_bytes=4096)
-    parts, t, k, early = [], src.t_next(), 0, 0
-    while not src.at_end:
-        t += 700
-        while True:
-            parts.append(src.next_chunk(t).copy())
-            if src.caught_up or src.at_end:
-                break
-        k += 1
-        if k % every == 0:
+    steps, early = [0], [0]
+
+    def ahead(t):
+        steps[0] += 1
+        if steps[0] % every == 0:
             before = src._ahead
             src.read_ahead(t + 700)
-            early += before is None and src._ahead is not None
-    got = np.concatenate(parts)
-    assert early > 10 and got.shape == want.shape and np.array_equal(got, want)
+            early[0] += before is None and src._ahead is not None
+
+    got = _drain(src, 700, ahead)
+    assert early[0] > 10 and got.shape == want.shape and np.array_equal(got, want)
 
 
 def test_background_rate_uniformity_and_burst(dart_recording):
