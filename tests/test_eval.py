@@ -117,9 +117,29 @@ def test_smoother_overrides_and_the_fit_on_development_recordings():
     s = E.score_recording(rec, profile, lambda x: (lab["tau_s"], p_r, p_t), profile.smoother)
     fit = E.fit_smoother([s], profile, profile.smoother)
     assert fit["raw"]["theta_err_deg"] == pytest.approx(30.0 * np.mean(np.arange(n) % 3 == 0))
-    best = min(fit["grid"], key=lambda r: r["score"])
+    usable = [r for r in fit["grid"] if r["alerts_possible"]]
+    best = min(usable, key=lambda r: r["score"])
     assert best["theta_err_deg"] < fit["raw"]["theta_err_deg"] and best["forgetting"] < 1.0
     assert fit["best"]["forgetting"] == best["forgetting"]
+    # settings that would silence the alert policy are not candidates, however they score
+    need = profile.alerts.min_confidence + profile.alerts.confidence_hysteresis
+    assert 0 < len(usable) < len(fit["grid"])
+    assert all(r["reachable_confidence"] >= need for r in usable)
+    assert {(r["forgetting"], r["likelihood_power"]) for r in fit["grid"]
+            if not r["alerts_possible"]} >= {(0.75, 0.1), (1.0, 0.1)}
+
+
+@pytest.mark.parametrize("name", ["dart", "ball"])
+def test_the_profiles_smoother_lets_the_alerts_fire(name):
+    """Forgetting, tempering and floor bound the posterior; the shipped [smoother] must let
+    a confident network pass [alerts] min_confidence for R and θ (0.75 / 0.1 stopped θ at
+    0.27 and silenced every alert)."""
+    from edge_ttc.runtime.smoother import reachable_confidence
+
+    p = load_profile(name)
+    need = p.alerts.min_confidence + p.alerts.confidence_hysteresis
+    assert reachable_confidence(p.smoother, 12) >= need
+    assert reachable_confidence(p.smoother, 4) >= need
 
 
 def test_onnx_scores_equal_the_checkpoints_to_three_significant_digits(report, tmp_path):

@@ -22,7 +22,8 @@ import numpy as np
 # The settings are a profile section ([smoother]); defined with the other sections.
 from edge_ttc.profiles import SmootherConfig
 
-__all__ = ["BayesSmoother", "SmootherConfig", "bayes_update", "smooth_sequence"]
+__all__ = ["BayesSmoother", "SmootherConfig", "bayes_update", "reachable_confidence",
+           "smooth_sequence"]
 
 
 @nb.njit(cache=True, nogil=True)
@@ -47,6 +48,20 @@ def bayes_update(posterior, likelihood, forgetting, power, floor):
             posterior[i] = u
         best = u
     return best
+
+
+def reachable_confidence(config: SmootherConfig, n_bins: int, updates: int = 400) -> float:
+    """The largest posterior the smoother can reach over ``n_bins``: its fixed point under a
+    network certain of one bin (every other bin at the floor). ε and β bound it whatever the
+    network says (ε 0.75, β 0.1 and a 1e-4 floor stop 12 θ bins at 0.27), so an alert policy
+    asking for more than this can never fire."""
+    post = np.full(n_bins, 1.0 / n_bins)
+    sure = np.zeros(n_bins, np.float32)
+    sure[0] = 1.0
+    best = post[0]
+    for _ in range(updates):
+        best = bayes_update(post, sure, config.forgetting, config.likelihood_power, config.floor)
+    return float(best)
 
 
 class BayesSmoother:

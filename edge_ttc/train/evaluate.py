@@ -406,23 +406,39 @@ def resmooth(scored: list[Scored], cfg) -> None:
 def fit_smoother(scored: list[Scored], profile, base_cfg) -> dict[str, Any]:
     """Grid search of (forgetting, likelihood_power) for the lowest smoothed error over every
     readout (θ and R, each in units of the paper's figure). Meant for development recordings,
-    never the test set; the scored posteriors are left as the best setting makes them."""
+    never the test set; the scored posteriors are left as the best setting makes them.
+
+    Only settings under which the profile's alert policy can fire take part: a smoother whose
+    posterior can never reach ``[alerts] min_confidence`` (plus its hysteresis) for R and θ
+    would silence every alert however good the network (``reachable_confidence``)."""
     import dataclasses
 
+    from edge_ttc.runtime.smoother import reachable_confidence
+
     ref = paper_targets(profile.name)
+    need = profile.alerts.min_confidence + profile.alerts.confidence_hysteresis
+    n_r, n_theta = scored[0].p_r.shape[1], scored[0].p_theta.shape[1]
     r, th = _cat(scored, "r"), _cat(scored, "theta")
     rows = []
     for eps in FIT_FORGETTING:
         for beta in FIT_POWER:
             cfg = dataclasses.replace(base_cfg, forgetting=eps, likelihood_power=beta)
+            reach = min(reachable_confidence(cfg, n_r), reachable_confidence(cfg, n_theta))
+            if reach < need:
+                rows.append({"forgetting": eps, "likelihood_power": beta,
+                             "reachable_confidence": reach, "alerts_possible": False})
+                continue
             resmooth(scored, cfg)
             m = core_metrics(r, None, r, _cat(scored, "post_r").argmax(1), th,
                              _cat(scored, "post_theta").argmax(1))
             rows.append({"forgetting": eps, "likelihood_power": beta,
+                         "reachable_confidence": reach, "alerts_possible": True,
                          "theta_err_deg": m["theta_err_deg"], "r_err_mm": m["r_err_mm"],
                          "score": m["theta_err_deg"] / ref["theta_err_deg"]
                          + m["r_err_mm"] / ref["r_err_mm"]})
-    best = min(rows, key=lambda row: row["score"])
+    # Equal errors (every β at ε = 1 gives the raw argmax): take the surest, the alerts' case.
+    best = min((row for row in rows if row["alerts_possible"]),
+               key=lambda row: (round(row["score"], 9), -row["reachable_confidence"]))
     cfg = dataclasses.replace(base_cfg, forgetting=best["forgetting"],
                               likelihood_power=best["likelihood_power"])
     resmooth(scored, cfg)
