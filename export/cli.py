@@ -65,12 +65,11 @@ def check_input_shape(config, profile, where: str) -> None:
     """The network's input must be the readout its own profile makes: say so, not a shape
     inference traceback from deep inside the ONNX graph."""
     fb = profile.filterbank
-    want = (fb.n_channels, fb.crop[3], fb.crop[2])
     have = (config.in_channels, config.input_size, config.input_size)
-    if have != want:
+    if have != fb.shape:
         raise ConfigError(
-            f"{where}: the network takes {have[0]}x{have[1]}x{have[2]} readouts but its profile "
-            f"{profile.name!r} makes {want[0]}x{want[1]}x{want[2]} ([filterbank] crop "
+            f"{where}: the network takes {'x'.join(map(str, have))} readouts but its profile "
+            f"{profile.name!r} makes {'x'.join(map(str, fb.shape))} ([filterbank] crop "
             f"{list(fb.crop)}); the checkpoint is inconsistent")
 
 

@@ -61,8 +61,8 @@ def exported_model(tmp_path_factory, profile: str = "dart") -> Path:
     with _lock(d / f"{profile}.model.lock"):
         if not onnx_path.is_file():
             torch.manual_seed(3)
-            fb = load_profile(profile).filterbank
-            small = ModelConfig(in_channels=fb.n_channels, input_size=fb.crop[2],
+            c, side, _ = load_profile(profile).filterbank.shape
+            small = ModelConfig(in_channels=c, input_size=side,
                                 stem_channels=8, widths=(8, 8, 16, 16, 16), head_channels=8,
                                 hidden=16)
             ckpt = save_checkpoint(d / f"{profile}.pt", TTCNet(small),

@@ -380,6 +380,8 @@ class BackgroundSource:
         if rate_mev_s < 0:
             raise SourceError(f"--rate-mev-s must be >= 0, got {rate_mev_s}")
         self.inner = inner
+        # looked up once: read_ahead runs every paced step, and not every inner source has it
+        self._inner_read_ahead = getattr(inner, "read_ahead", None)
         self.rate, self.burst = float(rate_mev_s), burst
         self.width, self.height = inner.width, inner.height
         self.live = inner.live
@@ -496,9 +498,8 @@ class BackgroundSource:
         return self.inner.t_next()
 
     def read_ahead(self, until_us: int) -> None:
-        fn = getattr(self.inner, "read_ahead", None)
-        if fn is not None:
-            fn(until_us)
+        if self._inner_read_ahead is not None:
+            self._inner_read_ahead(until_us)
 
     def buffered_until(self) -> int:
         return self.inner.buffered_until()
