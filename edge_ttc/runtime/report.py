@@ -134,9 +134,31 @@ def markdown(r: dict, title: str = "", png: str | None = None) -> str:
     lines.append(f"| **end to end** | {_f(e['p50'])} | {_f(e['p95'])} | {_f(e['p99'])} | "
                  f"{_f(e['max'])} | events complete → frame written |")
     lines += ["", "All times in ms."]
+    lines += _slowest_lines(r.get("slowest_steps"))
     if png:
         lines += ["", f"![stage histograms and end-to-end latency over time]({png})"]
     return "\n".join(lines) + "\n"
+
+
+def _slowest_lines(w: dict | None) -> list[str]:
+    """The slowest steps part by part (timing.slowest_steps), with the medians to compare."""
+    if not w or not w.get("steps"):
+        return []
+    parts = [*T.PARTS, "other"]
+    late = w.get("late_by_cause") or {}
+    lines = ["", "## Slowest steps", "",
+             "Each step's end to end cut into its parts; *cause* is the part that grew most "
+             "over its median. Late steps by cause: "
+             + (", ".join(f"{k} {v}" for k, v in late.items()) if late else "none") + ".", "",
+             "| sensor ms | end to end | " + " | ".join(parts) + " | alert | cause |",
+             "|---" * (len(parts) + 4) + "|"]
+    med = w["median_ms"]
+    lines.append("| *median* | | " + " | ".join(_f(med[p]) for p in parts) + " | | |")
+    for s in w["steps"]:
+        lines.append(f"| {s['t_us'] / 1000:.0f} | {_f(s['end_to_end_ms'])} | "
+                     + " | ".join(_f(s[f'{p}_ms']) for p in parts)
+                     + f" | {'yes' if s['alert'] else ''} | {s['cause']} |")
+    return lines
 
 
 def plot(rows: np.ndarray, r: dict, path: Path, title: str = "") -> bool:

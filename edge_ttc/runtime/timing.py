@@ -101,6 +101,7 @@ def summarise(rows: np.ndarray, budget_us: int) -> dict:
     stages["queue"] = percentiles_ms(d[:, START_NS] - d[:, HANDOFF_NS])
     n_steps = int(done.sum() + shed.sum())
     misses = late + int(shed.sum())
+    worst = slowest_steps(d, budget_us)
     return {
         "steps": n_steps,
         "processed": int(done.sum()),
@@ -112,7 +113,47 @@ def summarise(rows: np.ndarray, budget_us: int) -> dict:
         "deadline_miss_pct": round(100.0 * misses / n_steps, 4) if n_steps else 0.0,
         "alerts": int(((flags & ALERT) != 0).sum()),
         "present_steps": int(((flags & PRESENT) != 0).sum()),
+        "slowest_steps": worst,
     }
+
+
+# The parts of a processed step's end-to-end time, in the order they happen.
+PARTS = ("tail", "readout", "queue", "inference", "smoother", "send")
+
+
+def step_parts_ns(d: np.ndarray) -> dict[str, np.ndarray]:
+    """Each processed row's end to end cut into PARTS, plus "other" (what falls between them:
+    the early readout's requantisation hand-over, thread switches)."""
+    parts = {"tail": d[:, DUE_NS] - d[:, COMPLETE_NS], "readout": d[:, READOUT_NS],
+             "queue": d[:, START_NS] - d[:, HANDOFF_NS], "inference": d[:, INFERENCE_NS],
+             "smoother": d[:, SMOOTHER_NS], "send": d[:, SEND_NS]}
+    parts["other"] = d[:, DONE_NS] - d[:, COMPLETE_NS] - sum(parts.values())
+    return parts
+
+
+def slowest_steps(d: np.ndarray, budget_us: int, n: int = 5) -> dict:
+    """Where the slow steps' time went: the ``n`` slowest processed steps part by part, and
+    for the steps over the budget the part that grew most over its median (the "cause" a
+    person starts looking at: a late wake-up, a slow inference, a slow write)."""
+    if d.shape[0] == 0:
+        return {"steps": [], "late_by_cause": {}}
+    parts = step_parts_ns(d)
+    e2e = d[:, DONE_NS] - d[:, COMPLETE_NS]
+    median = {k: float(np.median(v)) for k, v in parts.items()}
+    names = [k for k in parts if k != "other"]
+    excess = np.stack([parts[k] - median[k] for k in names], axis=1)
+    cause = [names[i] for i in excess.argmax(axis=1)]
+    order = np.argsort(e2e)[::-1][:n]
+    rows = [{"t_us": int(d[i, T_US]), "end_to_end_ms": round(e2e[i] / 1e6, 4),
+             "alert": bool(d[i, FLAGS] & ALERT), "cause": cause[i],
+             **{f"{k}_ms": round(float(v[i]) / 1e6, 4) for k, v in parts.items()}}
+            for i in order]
+    late = np.flatnonzero(e2e > budget_us * 1000)
+    counts: dict[str, int] = {}
+    for i in late:
+        counts[cause[i]] = counts.get(cause[i], 0) + 1
+    return {"median_ms": {k: round(v / 1e6, 4) for k, v in median.items()},
+            "steps": rows, "late_by_cause": dict(sorted(counts.items(), key=lambda kv: -kv[1]))}
 
 
 def end_to_end_series(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
