@@ -111,14 +111,15 @@ _CPU = {"lr": 1e-3, "lr_final_fraction": 0.05, "symmetry": "d4", "tau_loss": "ms
         "tau_floor_s": 0.01, "w_tau": 0.3, "max_minutes": 45.0, "batch_size": 64}
 
 PRESETS: dict[str, TrainConfig] = {
-    # On the profiles' 20×112×112 readouts. ~26 000 training examples (1 000 shots, every 2nd
-    # readout, one augmented copy each): 20 epochs of ~1.9 min with one torch thread, 38.0 min.
-    # (On the paper's 20×240×240 an epoch of 2/3 as many examples took 5.5 min: 8 fitted.)
-    "dart": TrainConfig(epochs=20, **_CPU, model=ModelOverrides(coord_channels=2)),
+    # On the profiles' 20×112×112 readouts. ~52 000 training examples (2 000 shots, every 2nd
+    # readout, one augmented copy each): 16 epochs of ~2.5 min with one torch thread while the
+    # ball preset trains beside it. (The previous model, on 1 000 shots: 20 epochs of 1.9 min
+    # before training steps got 2x faster; on the paper's 20×240×240: 8 epochs of 5.5 min.)
+    "dart": TrainConfig(epochs=16, **_CPU, model=ModelOverrides(coord_channels=2)),
     # ~52 000 training examples (800 drops, every 2nd 3 ms readout, one augmented copy each):
-    # 11 epochs of ~3.7 min with one torch thread, 40.6 min; τ reaches 0.35 s, hence the larger
-    # τ unit.
-    "ball": TrainConfig(epochs=11, **_CPU,
+    # 17 epochs of ~2.5 min with one torch thread beside the dart, 42.5 min (was 11 of 3.7);
+    # τ reaches 0.35 s, hence the larger τ unit.
+    "ball": TrainConfig(epochs=17, **_CPU,
                         model=ModelOverrides(tau_scale_s=0.2, coord_channels=2)),
     # CI: a narrow network and a small batch so a few hundred examples train in seconds.
     "quick": TrainConfig(epochs=4, batch_size=32, lr=1e-3, val_fraction=0.25, workers=0,
