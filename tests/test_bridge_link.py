@@ -229,3 +229,27 @@ def test_frames_left_at_close_are_counted_as_dropped():
     link.close()
     st = link.stats
     assert (st.dropped_alerts, st.dropped_heartbeats, st.queued) == (5, 1, 0)
+
+
+def test_write_holding_gil_behaves_as_os_write():
+    """The loop's direct write: same bytes, same count, BlockingIOError on a full
+    non-blocking pipe, OSError (EBADF) on a closed descriptor, like os.write."""
+    import errno
+    import fcntl
+
+    from firmware_bridge.link import write_holding_gil
+
+    r, w = os.pipe()
+    try:
+        assert write_holding_gil(w, b"\x00ab\x00c") == 5
+        assert os.read(r, 16) == b"\x00ab\x00c"
+        fcntl.fcntl(w, fcntl.F_SETFL, fcntl.fcntl(w, fcntl.F_GETFL) | os.O_NONBLOCK)
+        with pytest.raises(BlockingIOError):
+            while True:
+                write_holding_gil(w, bytes(4096))
+    finally:
+        os.close(r)
+        os.close(w)
+    with pytest.raises(OSError) as exc:
+        write_holding_gil(w, b"x")
+    assert exc.value.errno == errno.EBADF
