@@ -132,10 +132,14 @@ def open_serial(cfg: LinkConfig) -> Any:
     import serial  # pyserial; imported here so the codec works without it
 
     ser = serial.serial_for_url(cfg.port, baudrate=cfg.baud, timeout=0, write_timeout=None)
-    fd = _posix_fd(ser)
+    _make_nonblocking(_posix_fd(ser))
+    return ser
+
+
+def _make_nonblocking(fd: int | None) -> int | None:
     if fd is not None:
         fcntl.fcntl(fd, fcntl.F_SETFL, fcntl.fcntl(fd, fcntl.F_GETFL) | os.O_NONBLOCK)
-    return ser
+    return fd
 
 
 def _posix_fd(port: Any) -> int | None:
@@ -381,13 +385,15 @@ class SerialLink:
     def _connect(self) -> bool:
         try:
             port = self._opener(self.config)
+            # Whatever the opener did: the direct write holds the GIL, so it must never block.
+            fd = _make_nonblocking(_posix_fd(port))
         except Exception as exc:  # any failure to open is "not there yet": retry later
             with self._lock:
                 self._n["connect_failures"] += 1
                 self._last_error = f"open {self.config.port}: {exc}"
             return False
         with self._lock:
-            self._port, self._fd = port, _posix_fd(port)
+            self._port, self._fd = port, fd
             self._hello_due = True
             self._n["connects"] += 1
         return True
