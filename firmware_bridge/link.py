@@ -128,12 +128,11 @@ _GONE = (OSError,)  # pyserial's SerialException subclasses IOError (= OSError)
 
 
 def open_serial(cfg: LinkConfig) -> Any:
-    """Open the port with pyserial; a POSIX descriptor is made non-blocking."""
+    """Open the port with pyserial (SerialLink makes a POSIX descriptor non-blocking on
+    connect, whichever opener made it)."""
     import serial  # pyserial; imported here so the codec works without it
 
-    ser = serial.serial_for_url(cfg.port, baudrate=cfg.baud, timeout=0, write_timeout=None)
-    _make_nonblocking(_posix_fd(ser))
-    return ser
+    return serial.serial_for_url(cfg.port, baudrate=cfg.baud, timeout=0, write_timeout=None)
 
 
 def _make_nonblocking(fd: int | None) -> int | None:
