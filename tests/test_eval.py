@@ -129,6 +129,23 @@ def test_smoother_overrides_and_the_fit_on_development_recordings():
             if not r["alerts_possible"]} >= {(0.75, 0.1), (1.0, 0.1)}
 
 
+def test_a_fit_no_setting_can_alert_under_is_a_clear_error():
+    import dataclasses
+
+    profile = load_profile("dart")
+    strict = dataclasses.replace(profile, alerts=dataclasses.replace(
+        profile.alerts, min_confidence=0.99, confidence_hysteresis=0.05))
+    rec = E.list_recordings(U.heldout_recordings("dart"))[0]
+    lab = labels_at(rec, readout_times(load_truth(rec), profile), profile)
+    n = lab["tau_s"].size
+    p_t = np.eye(12, dtype=np.float32)[lab["theta_bin"]]
+    p_r = np.eye(4, dtype=np.float32)[lab["r_bin"]]
+    s = E.score_recording(rec, profile, lambda x: (lab["tau_s"], p_r, p_t), profile.smoother)
+    assert n and s.p_theta.shape == (n, 12)
+    with pytest.raises(E.EvalError, match=r"min_confidence .* 1\.04, which no smoother"):
+        E.fit_smoother([s], strict, profile.smoother)
+
+
 @pytest.mark.parametrize("name", ["dart", "ball"])
 def test_the_profiles_smoother_lets_the_alerts_fire(name):
     """Forgetting, tempering and floor bound the posterior; the shipped [smoother] must let

@@ -436,9 +436,13 @@ def fit_smoother(scored: list[Scored], profile, base_cfg) -> dict[str, Any]:
                          "theta_err_deg": m["theta_err_deg"], "r_err_mm": m["r_err_mm"],
                          "score": m["theta_err_deg"] / ref["theta_err_deg"]
                          + m["r_err_mm"] / ref["r_err_mm"]})
+    usable = [row for row in rows if row["alerts_possible"]]
+    if not usable:
+        raise EvalError(f"profile {profile.name!r}: [alerts] min_confidence + "
+                        f"confidence_hysteresis = {need:g}, which no smoother setting of the "
+                        "grid can reach; lower them")
     # Equal errors (every β at ε = 1 gives the raw argmax): take the surest, the alerts' case.
-    best = min((row for row in rows if row["alerts_possible"]),
-               key=lambda row: (round(row["score"], 9), -row["reachable_confidence"]))
+    best = min(usable, key=lambda row: (round(row["score"], 9), -row["reachable_confidence"]))
     cfg = dataclasses.replace(base_cfg, forgetting=best["forgetting"],
                               likelihood_power=best["likelihood_power"])
     resmooth(scored, cfg)
