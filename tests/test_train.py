@@ -72,6 +72,10 @@ def test_loss_is_weighted_mse_plus_two_cross_entropies():
     _, (lt_rel, _, _) = loss_terms((tau_hat, r_logits, th_logits), tau, torch.tensor([0, 1]),
                                    torch.tensor([3, 4]), rel, 0.01)
     assert float(lt_rel) == pytest.approx(0.25)  # 0.01 / 0.02 = 50 % each
+    l1 = C.TrainConfig(tau_loss="l1_rel")
+    _, (lt_l1, _, _) = loss_terms((tau_hat, r_logits, th_logits), tau, torch.tensor([0, 1]),
+                                  torch.tensor([3, 4]), l1, 0.01)
+    assert float(lt_l1) == pytest.approx(0.5)
 
 
 def test_kaiming_init_lets_the_heads_see_the_sparse_input():

@@ -22,7 +22,7 @@ from edge_ttc.typed import build, parse_override, plain
 SELECT = ("score", "loss")
 SYMMETRIES = ("none", "flip_x", "d4")
 INITS = ("kaiming", "torch")
-TAU_LOSSES = ("mse", "mse_rel")
+TAU_LOSSES = ("mse", "mse_rel", "l1_rel")
 
 
 @dataclass(frozen=True)
@@ -49,7 +49,8 @@ class TrainConfig:
     weight_decay: float = 0.0
     # loss = w_tau · MSE(τ / tau_unit) + w_r · CE(R) + w_theta · CE(θ). τ is measured in units of
     # the model's tau_scale_s so the three terms start at comparable sizes; "mse_rel" divides the
-    # error by max(τ, tau_floor_s) instead (an option; the paper's loss is "mse").
+    # error by max(τ, tau_floor_s) instead (an option; the paper's loss is "mse"); "l1_rel" takes
+    # the mean of |that| (its minimiser is a median, as the median τ error the paper reports).
     w_tau: float = 1.0
     w_r: float = 1.0
     w_theta: float = 1.0

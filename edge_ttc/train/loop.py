@@ -121,7 +121,7 @@ def loss_terms(outputs, tau, r_bin, theta_bin, cfg: TrainConfig, tau_unit_s: flo
         err = (tau_hat - tau) / tau_unit_s
     else:
         err = (tau_hat - tau) / tau.clamp_min(cfg.tau_floor_s)
-    l_tau = (err * err).mean()
+    l_tau = err.abs().mean() if cfg.tau_loss == "l1_rel" else (err * err).mean()
     l_r = F.cross_entropy(r_logits, r_bin)
     l_theta = F.cross_entropy(theta_logits, theta_bin)
     return cfg.w_tau * l_tau + cfg.w_r * l_r + cfg.w_theta * l_theta, (l_tau, l_r, l_theta)
