@@ -248,8 +248,10 @@ class LatencyConfig:
     the critical path); the loop does so only while few events arrive in that time (at high
     event rates a full readout at the boundary is cheaper). ``affinity`` optionally pins the
     two threads to these CPUs;
-    ``rt_priority`` > 0 runs them under SCHED_FIFO (what a dedicated robot computer would do;
-    needs the privilege, else it is reported and the loop runs at normal priority).
+    ``rt_priority`` > 0 runs them under SCHED_FIFO when the loop is paced by a clock
+    (``--realtime`` or a live source; never in an as-fast-as-possible replay): what a dedicated
+    robot computer would do; it needs the privilege, else it is reported and the loop runs at
+    normal priority.
     """
 
     budget_us: int = 1000

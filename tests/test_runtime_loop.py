@@ -100,6 +100,24 @@ def test_shed_readouts_leave_later_predictions_exact(dart_recording, dart_model)
         assert tau == runner.run(chw_to_patch4(x_ref[i:i + 1]))[0][0]
 
 
+def test_real_time_priority_is_asked_for_only_by_a_paced_or_live_loop(dart_recording,
+                                                                        dart_model):
+    """A fast replay never runs under SCHED_FIFO (it would hold the cores with nothing to wait
+    for); a live loop asks, and the report says whether the system allowed it."""
+    profile = load_profile("dart", {"latency.rt_priority": 10})
+    runner = ModelRunner(dart_model, profile)
+    fast = Loop(profile, runner, FileSource(dart_recording), None,
+                LoopOptions(mode="fast")).run()
+    setups = fast.counters["setup"]["threads"].values()
+    assert setups and not any("sched" in s or "sched_error" in s for s in setups)
+    with open(dart_recording / "events.raw", "rb") as fh:
+        live = Loop(profile, runner, StreamSource(fh.fileno(), read_bytes=1 << 16), None,
+                    LoopOptions(mode="live", workers=2)).run()
+    setups = list(live.counters["setup"]["threads"].values())
+    assert len(setups) == 2
+    assert all(s.get("sched") == "SCHED_FIFO 10" or "sched_error" in s for s in setups)
+
+
 # ---- policy and presence ------------------------------------------------------------------
 
 

@@ -134,7 +134,9 @@ class Loop:
             early = 0  # nothing to hide in fast replay; the early kernel writes patch4 only
         self.early_us = min(early, self.period - fbc.step_us) if early else 0
         self.affinity = lat.affinity if opts.affinity is None else opts.affinity
-        self.rt_priority = lat.rt_priority
+        # Real-time priority only for work paced by a clock: an as-fast-as-possible replay
+        # under SCHED_FIFO would hold both cores with nothing to wait for.
+        self.rt_priority = lat.rt_priority if self._realtime else 0
         self.spin_us = SPIN_US if opts.spin_us is None else opts.spin_us
         self.tail_us = TAIL_US if opts.tail_us is None else opts.tail_us
         self.fb = FilterBank(profile, layout=runner.layout)
