@@ -71,6 +71,31 @@ def test_integer_stem_graph_matches_torch(opset):
     assert "Elu" not in ops and {"Exp", "Max", "Min"} <= ops  # the vectorised ELU form
 
 
+def test_a_keypoint_network_exports_with_parity():
+    """The spatial soft-argmax readout (ModelConfig.keypoints) through the ONNX body."""
+    import dataclasses
+
+    import onnxruntime as ort
+
+    from edge_ttc.filterbank.quantise import chw_to_patch4
+    from export.onnx_export import build_onnx
+
+    torch.manual_seed(4)
+    net = TTCNet(dataclasses.replace(SMALL, keypoints=4)).eval()
+    model = build_onnx(net, load_profile("dart"))
+    session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        x = (rng.random((1, 20, 112, 112)) < 0.05).astype(np.uint8) * rng.integers(
+            0, 256, (1, 20, 112, 112), dtype=np.uint8)
+        tau, p_r, p_theta = net.predict(torch.from_numpy(x))
+        got = session.run(None, {"x": chw_to_patch4(x[0])[None]})
+        assert abs(got[0][0] - tau.item()) <= 1e-5
+        np.testing.assert_allclose(got[1], p_r.numpy(), atol=1e-5)
+        np.testing.assert_allclose(got[2], p_theta.numpy(), atol=1e-5)
+    assert "Softmax" in {n.op_type for n in model.graph.node}
+
+
 @pytest.mark.parametrize("qmax, w_type", [(127, "uint8"), (64, "int8")])
 def test_stem_sums_are_exact_at_their_extremes(qmax, w_type):
     """Full-scale weights on full-scale inputs: ORT's uint8 x int8 kernel saturates each pair

@@ -60,6 +60,30 @@ def test_config_round_trip_and_validation():
     assert 10e6 < count_macs(ModelConfig()) < 40e6
 
 
+def test_soft_argmax_finds_a_peak_and_feeds_the_heads():
+    from edge_ttc.train.model import coord_maps, soft_argmax
+
+    coords = coord_maps(14)[0].reshape(2, -1).t()
+    logits = torch.full((1, 2, 14, 14), -50.0)
+    logits[0, 0, 3, 11] = 50.0  # row 3, column 11
+    logits[0, 1] = 0.0  # flat: the centre
+    kp = soft_argmax(logits, coords)[0]
+    step = 2 / 13
+    assert kp[0] == pytest.approx(-1 + 11 * step) and kp[1] == pytest.approx(-1 + 3 * step)
+    assert kp[2] == pytest.approx(0.0, abs=1e-6) and kp[3] == pytest.approx(0.0, abs=1e-6)
+    torch.manual_seed(0)
+    net = TTCNet(ModelConfig(input_size=112, keypoints=4)).eval()
+    assert net.hidden.in_features == 32 * 4 * 4 + 8 and "kp_coords" not in net.state_dict()
+    x = torch.from_numpy((np.random.default_rng(0).random((1, 20, 112, 112)) < 0.05)
+                         .astype(np.uint8) * 90)
+    before = net.predict(x)[0]
+    with torch.no_grad():
+        net.hidden.weight[:, -8:] += 1.0  # only the keypoint inputs' weights
+    assert not torch.equal(net.predict(x)[0], before)
+    with pytest.raises(ConfigError, match="keypoints"):
+        ModelConfig(keypoints=99)
+
+
 def test_coordinate_maps_start_silent_and_stay_out_of_the_checkpoint():
     from edge_ttc.train.loop import init_weights
 

@@ -35,6 +35,7 @@ class ModelOverrides:
     hidden: int = 64
     tau_scale_s: float = 0.05
     coord_channels: int = 0
+    keypoints: int = 0
     # New models: stem weights |q| <= 64, which onnxruntime's fast uint8 x int8 kernel sums
     # exactly on every x86 CPU (ModelConfig.stem_qmax; the dart model ran 0.68 -> 0.60 ms).
     stem_qmax: int = 64

@@ -21,7 +21,13 @@ runtime's 1 ms budget on a 2-core CPU:
   S = 112, 8×8 at 240);
 - the **heads** read the flattened last map (not a global average: where the object is in the
   image is what the impact point depends on) through one shared hidden layer: τ (seconds, a
-  regression), and logits over the 4 R bins and 12 θ bins.
+  regression), and logits over the 4 R bins and 12 θ bins;
+- optional **keypoints** (``keypoints`` = K > 0): the first K channels of the second
+  convolution (S/8 × S/8, before its pool) each become a spatial softmax whose expected x, y
+  join the hidden layer's input ("spatial soft-argmax", Levine et al., *End-to-end training of
+  deep visuomotor policies*, JMLR 2016). A learned centroid keeps the sub-cell position that
+  the max-pools and the stride-2 convolution drop, and channels that follow different
+  filterbank time constants place the object now and some milliseconds ago: its motion.
 
 ``ModelConfig`` is stored in every checkpoint, so export and evaluation rebuild the model from
 the checkpoint alone.
@@ -59,6 +65,7 @@ class ModelConfig:
     # the heads know where the object is only to the 8×8 cell, and near the image centre, where
     # a far dart appears, one cell spans 90° of θ. 0 = off (checkpoints made before this).
     coord_channels: int = 0
+    keypoints: int = 0  # spatial soft-argmax readouts (see above); 0 = off (older checkpoints)
     input_scale: float = 1.0 / 255.0
     # Largest stem weight magnitude. 127 (int8, what checkpoints without the key were trained
     # with) or <= U8S8_EXACT_QMAX, which the fast integer kernel sums exactly (see above).
@@ -71,6 +78,9 @@ class ModelConfig:
             raise ConfigError(f"widths must be 5 positive channel counts, got {self.widths}")
         if self.coord_channels not in (0, 2):
             raise ConfigError(f"coord_channels must be 0 or 2, got {self.coord_channels}")
+        if not 0 <= self.keypoints <= self.widths[1]:
+            raise ConfigError(f"keypoints must be 0..{self.widths[1]} (the second convolution's "
+                              f"channels), got {self.keypoints}")
         if not 1 <= self.stem_qmax <= INT8_MAX:
             raise ConfigError(f"stem_qmax must be 1..{INT8_MAX}, got {self.stem_qmax}")
 
@@ -152,6 +162,13 @@ def coord_maps(side: int) -> torch.Tensor:
     return torch.stack([v.view(1, -1).expand(side, side), v.view(-1, 1).expand(side, side)])[None]
 
 
+def soft_argmax(logits: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
+    """(N, K, H, W) logits, (H·W, 2) coordinates -> (N, 2K): each map's softmax-weighted x, y."""
+    n, k = logits.shape[:2]
+    weights = torch.softmax(logits.reshape(n, k, -1), dim=2)
+    return (weights @ coords).reshape(n, 2 * k)
+
+
 def conv3(c_in: int, c_out: int, stride: int = 1) -> nn.Conv2d:
     return nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1)
 
@@ -177,7 +194,11 @@ class TTCNet(nn.Module):
         self.conv4 = conv3(c3, c4, stride=2)
         self.conv5 = conv3(c4, c5)
         self.conv6 = nn.Conv2d(c5, c.head_channels, 1)
-        flat = c.head_channels * c.final_size**2
+        if c.keypoints:
+            grid = coord_maps(c.input_size // 8)[0]  # (2, S/8, S/8): x, y
+            self.register_buffer("kp_coords", grid.reshape(2, -1).t().contiguous(),
+                                 persistent=False)
+        flat = c.head_channels * c.final_size**2 + 2 * c.keypoints
         self.hidden = nn.Linear(flat, c.hidden)
         self.tau_head = nn.Linear(c.hidden, 1)
         self.r_head = nn.Linear(c.hidden, c.n_r)
@@ -198,12 +219,16 @@ class TTCNet(nn.Module):
         if self.config.coord_channels:
             x = x + self.coord_conv(self.coords)
         x = F.elu(x)
-        x = F.elu(F.max_pool2d(self.conv2(x), 2))  # 15×15
+        x = self.conv2(x)
+        kp = soft_argmax(x[:, :self.config.keypoints], self.kp_coords) \
+            if self.config.keypoints else None
+        x = F.elu(F.max_pool2d(x, 2))  # 15×15
         x = F.elu(self.conv3(x))
         x = F.elu(self.conv4(x))  # 8×8
         x = F.elu(self.conv5(x))
         x = F.elu(self.conv6(x))
-        h = F.elu(self.hidden(x.flatten(1)))
+        x = x.flatten(1) if kp is None else torch.cat([x.flatten(1), kp], dim=1)
+        h = F.elu(self.hidden(x))
         tau = self.tau_head(h).squeeze(1) * self.config.tau_scale_s
         return tau, self.r_head(h), self.theta_head(h)
 
@@ -225,5 +250,7 @@ def count_macs(config: ModelConfig) -> int:
     macs = s60**2 * c.stem_channels * c.in_channels * 16
     macs += s30**2 * 9 * ((c.stem_channels + c.coord_channels) * c1 + c1 * c2)
     macs += s15**2 * 9 * c2 * c3 + s8**2 * 9 * (c3 * c4 + c4 * c5) + s8**2 * c5 * c.head_channels
-    macs += c.head_channels * s8**2 * c.hidden + c.hidden * (1 + c.n_r + c.n_theta)
+    macs += s30**2 * c.keypoints * 2  # the soft-argmax weighted sums
+    macs += (c.head_channels * s8**2 + 2 * c.keypoints) * c.hidden
+    macs += c.hidden * (1 + c.n_r + c.n_theta)
     return macs
