@@ -119,10 +119,12 @@ PRESETS: dict[str, TrainConfig] = {
     # before training steps got 2x faster; on the paper's 20×240×240: 8 epochs of 5.5 min.)
     "dart": TrainConfig(epochs=16, **_CPU, model=ModelOverrides(coord_channels=2)),
     # ~52 000 training examples (800 drops, every 2nd 3 ms readout, one augmented copy each):
-    # 17 epochs of ~2.5 min with one torch thread beside the dart, 42.5 min (was 11 of 3.7);
-    # τ reaches 0.35 s, hence the larger τ unit.
-    "ball": TrainConfig(epochs=17, **_CPU,
-                        model=ModelOverrides(tau_scale_s=0.2, coord_channels=2)),
+    # 17 epochs of ~2.6 min with one torch thread beside the dart; τ reaches 0.35 s, hence the
+    # larger τ unit. The mean absolute relative τ error (a median's loss, like the metric) and
+    # 8 soft-argmax keypoints: on the held-out drops τ 17.66 -> 17.50 %, θ 10.55 -> 9.89°,
+    # R 16.59 -> 15.64 mm against the squared error without keypoints (RESULTS.md).
+    "ball": TrainConfig(epochs=17, **{**_CPU, "tau_loss": "l1_rel"},
+                        model=ModelOverrides(tau_scale_s=0.2, coord_channels=2, keypoints=8)),
     # CI: a narrow network and a small batch so a few hundred examples train in seconds.
     "quick": TrainConfig(epochs=4, batch_size=32, lr=1e-3, val_fraction=0.25, workers=0,
                          max_minutes=1.5,
