@@ -329,6 +329,18 @@ def test_event_burst_is_shed_and_recovers(dart_recording, dart_model, tmp_path):
     assert np.nanmax(rows["end_to_end_ms"][done]) < 100.0  # what it makes is never stale
 
 
+def test_early_readouts_stop_from_the_second_step_at_a_high_event_rate(dart_recording,
+                                                                         dart_model, tmp_path):
+    """At 20 Mev/s early readouts cost more than they save (too many late blocks): the loop
+    knows it from the first window's event count on, not after its average has crept up."""
+    res = edge_ttc("profile", "--source", str(dart_recording), "--model", str(dart_model),
+                   "--realtime", "--rate-mev-s", "20", "--serial", "none",
+                   "--out", str(tmp_path / "e"))
+    assert res.returncode == 0, res.stderr
+    rows = _rows_of(tmp_path / "e")
+    assert len(rows["early"]) > 50 and not rows["early"][1:].any()
+
+
 def _rows_of(folder):
     """The per-step table the profile command saves next to its report."""
     with np.load(folder / "steps.npz") as z:

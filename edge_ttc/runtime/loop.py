@@ -180,6 +180,7 @@ class Loop:
         self.end_reason = ""
         self._prepared = False
         self._events_ema = 0.0  # in-crop events per readout window (decides early readouts)
+        self._ema_seeded = False
         # The ingest thread starts the clock only once the inference thread has run the model
         # on its own thread (the first run on a new thread took 0.5-0.7 ms against 0.2-0.4).
         self._infer_warm = threading.Event()
@@ -377,7 +378,11 @@ class Loop:
             self.shed_stale += 1
             self.last_trouble_step = step
             return k
-        self._events_ema += 0.1 * (n_events - self._events_ema)
+        # Seeded by the first window, not by 0: from 0 it took five windows at 20 Mev/s to see
+        # that early readouts cost more than they save, and those were late.
+        a = 0.1 if self._ema_seeded else 1.0
+        self._ema_seeded = True
+        self._events_ema += a * (n_events - self._events_ema)
         t0 = time.perf_counter_ns()
         advanced = True
         if early is not None and early.active:
