@@ -21,8 +21,9 @@ from edge_ttc.runtime.cmd_run import add_common, loop_options
 HELP = "benchmark the real-time loop on a recording: per-stage and end-to-end latency reports"
 
 REFERENCE_CASES = (("dart", 1.0), ("dart", 5.0), ("dart", 20.0), ("ball", 20.0))
-REFERENCE_VARIANTS = (("default", ()),
-                      ("fifo", ("latency.rt_priority=50", "latency.affinity=[0, 1]")))
+# "default": the profiles as shipped (SCHED_FIFO when the process may); "normal": what a
+# process without that privilege gets.
+REFERENCE_VARIANTS = (("default", ()), ("normal", ("latency.rt_priority=0",)))
 REFERENCE_SEED = 2024
 MIN_STEPS = 1000
 
@@ -141,7 +142,7 @@ def _line(r: dict, where) -> str:
 
 def reference(args: argparse.Namespace) -> int:
     """Simulate the reference recordings and profile every reference case, paced, under the
-    profiles' own settings and under dedicated-machine settings (SCHED_FIFO, pinned threads)."""
+    profiles' own settings (SCHED_FIFO where allowed) and under normal scheduling."""
     import copy
 
     from edge_ttc.profiles import load_profile
@@ -194,9 +195,11 @@ def _index(rows) -> str:
         "edge-ttc profile --reference",
         "```",
         "",
-        "Each case runs twice: `default` uses the profile as shipped (normal scheduling);",
-        "`fifo` adds `--set latency.rt_priority=50 --set latency.affinity=[0,1]` (SCHED_FIFO,",
-        "threads pinned: what a dedicated robot computer would run). The machine these ran on is",
+        "Each case runs twice: `default` uses the profile as shipped (its loop threads under",
+        "SCHED_FIFO 50 when the process may: root or CAP_SYS_NICE; each report's",
+        "`counters.setup.threads` says what the system allowed); `normal` adds",
+        "`--set latency.rt_priority=0` (normal scheduling, what an unprivileged process gets).",
+        "The machine these ran on is",
         "shared and noisy: figures vary between runs; each report records the machine and its",
         "load average when it started.",
         "",
