@@ -48,9 +48,6 @@ def test_export_writes_both_variants_with_parity(exported):
 @pytest.mark.parametrize("opset", [17, 18])
 def test_integer_stem_graph_matches_torch(opset):
     """The hand-written stem (integer matmul, integer max-pool) at both ReduceMax forms."""
-    import onnxruntime as ort
-
-    from edge_ttc.filterbank.quantise import chw_to_patch4
     from export.onnx_export import build_onnx
 
     torch.manual_seed(1)
@@ -58,34 +55,19 @@ def test_integer_stem_graph_matches_torch(opset):
     with torch.no_grad():  # a bias so that some pooled maxima are negative
         net.stem.bias.uniform_(-0.5, 0.5)
     model = build_onnx(net, load_profile("dart"), opset=opset)
-    session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
-    rng = np.random.default_rng(0)
-    x = (rng.random((1, 20, 112, 112)) < 0.05).astype(np.uint8) * rng.integers(
-        0, 256, (1, 20, 112, 112), dtype=np.uint8)
-    tau, p_r, p_theta = net.predict(torch.from_numpy(x))
-    got = session.run(None, {"x": chw_to_patch4(x[0])[None]})
-    assert abs(got[0][0] - tau.item()) <= 1e-5
-    np.testing.assert_allclose(got[1], p_r.numpy(), atol=1e-5)
-    np.testing.assert_allclose(got[2], p_theta.numpy(), atol=1e-5)
+    _assert_onnx_matches_torch(model, net, np.random.default_rng(0), 1)
     ops = {n.op_type for n in model.graph.node}
     assert "Elu" not in ops and {"Exp", "Max", "Min"} <= ops  # the vectorised ELU form
 
 
-def test_a_keypoint_network_exports_with_parity():
-    """The spatial soft-argmax readout (ModelConfig.keypoints) through the ONNX body."""
-    import dataclasses
-
+def _assert_onnx_matches_torch(model, net, rng, n_inputs: int) -> None:
+    """The batch-1 ONNX model and the torch network agree on sparse random readouts."""
     import onnxruntime as ort
 
     from edge_ttc.filterbank.quantise import chw_to_patch4
-    from export.onnx_export import build_onnx
 
-    torch.manual_seed(4)
-    net = TTCNet(dataclasses.replace(SMALL, keypoints=4)).eval()
-    model = build_onnx(net, load_profile("dart"))
     session = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
-    rng = np.random.default_rng(5)
-    for _ in range(3):
+    for _ in range(n_inputs):
         x = (rng.random((1, 20, 112, 112)) < 0.05).astype(np.uint8) * rng.integers(
             0, 256, (1, 20, 112, 112), dtype=np.uint8)
         tau, p_r, p_theta = net.predict(torch.from_numpy(x))
@@ -93,6 +75,18 @@ def test_a_keypoint_network_exports_with_parity():
         assert abs(got[0][0] - tau.item()) <= 1e-5
         np.testing.assert_allclose(got[1], p_r.numpy(), atol=1e-5)
         np.testing.assert_allclose(got[2], p_theta.numpy(), atol=1e-5)
+
+
+def test_a_keypoint_network_exports_with_parity():
+    """The spatial soft-argmax readout (ModelConfig.keypoints) through the ONNX body."""
+    import dataclasses
+
+    from export.onnx_export import build_onnx
+
+    torch.manual_seed(4)
+    net = TTCNet(dataclasses.replace(SMALL, keypoints=4)).eval()
+    model = build_onnx(net, load_profile("dart"))
+    _assert_onnx_matches_torch(model, net, np.random.default_rng(5), 3)
     assert "Softmax" in {n.op_type for n in model.graph.node}
 
 
