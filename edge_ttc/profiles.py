@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from edge_ttc.bins import DECISIONS
 from edge_ttc.errors import ConfigError
 from edge_ttc.typed import build, plain
 from edge_ttc.typed import parse_override as parse_override  # the `--set` syntax of profiles
@@ -159,8 +160,14 @@ class SmootherConfig:
     forgetting: float = 0.05  # ε: weight of the uniform distribution mixed into each prior
     likelihood_power: float = 1.0  # β: tempering of each network output
     floor: float = 1e-4  # likelihood floor, per bin
+    # How a bin is read from a distribution, the network's or the posterior (edge_ttc.decode):
+    # "min_risk", the bin of least expected metric cost, or "argmax", the most probable one.
+    decision: str = "min_risk"
 
     def __post_init__(self) -> None:
+        if self.decision not in DECISIONS:
+            raise ConfigError(f"smoother decision must be one of {list(DECISIONS)}, "
+                              f"got {self.decision!r}")
         if not 0.0 <= self.forgetting <= 1.0:
             raise ConfigError(f"smoother forgetting must be in [0, 1], got {self.forgetting}")
         if not self.likelihood_power > 0.0:

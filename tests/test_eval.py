@@ -13,6 +13,7 @@ pytest.importorskip("torch", reason="torch is in the [train] extra")
 import train_util as U
 
 from edge_ttc.cli import main as cli
+from edge_ttc.errors import ConfigError
 from edge_ttc.labels import labels_at, load_truth, readout_times
 from edge_ttc.profiles import load_profile
 from edge_ttc.runtime.smoother import smooth_sequence
@@ -96,8 +97,6 @@ def test_an_oracle_scores_zero_and_one_bin_off_scores_one_bin():
 
 
 def test_smoother_overrides_and_the_fit_on_development_recordings():
-    from edge_ttc.errors import ConfigError
-
     profile = load_profile("dart")
     cfg = E.with_smoother_overrides(profile.smoother, ["forgetting=0.3",
                                                       "smoother.likelihood_power=0.5"])
@@ -203,3 +202,23 @@ class _Null:
 
     def flush(self):
         pass
+
+
+def test_bins_are_read_by_the_profiles_decision_and_the_argmax_figures_are_kept(report):
+    import dataclasses
+
+    assert report["decision"] == load_profile("dart").smoother.decision == "min_risk"
+    assert {"theta_err_deg", "r_err_mm", "smoothed"} <= set(report["argmax"])
+    profile = load_profile("dart")
+    predict, _ = E.open_model(U.quick_model("dart"), "dart")
+    scored = [E.score_recording(rec, profile, predict, profile.smoother)
+              for rec in E.list_recordings(U.heldout_recordings("dart"))]
+    cfg = E.with_smoother_overrides(profile.smoother, ["decision=argmax"])
+    assert cfg == dataclasses.replace(profile.smoother, decision="argmax")
+    by_argmax = E.build_report(scored, profile, cfg)
+    assert by_argmax["decision"] == "argmax"
+    for key in ("theta_err_deg", "r_err_mm"):
+        assert by_argmax[key] == report["argmax"][key] == by_argmax["argmax"][key]
+        assert by_argmax["smoothed"][key] == report["argmax"]["smoothed"][key]
+    with pytest.raises(ConfigError, match="decision must be one of"):
+        E.with_smoother_overrides(profile.smoother, ["decision=mode"])

@@ -375,3 +375,19 @@ def test_repo_profiles_name_their_models():
         p = load_profile(name)
         assert p.model.file == f"models/{name}.onnx"
         assert (REPO / "profiles").samefile(os.path.dirname(p.source))
+
+
+def test_policy_sends_the_bins_evaluation_reads_with_their_posterior_mass():
+    from edge_ttc.profiles import SmootherConfig
+
+    p_t = np.zeros(12, np.float32)
+    p_t[[0, 5, 6, 7]] = [0.3, 0.25, 0.25, 0.2]  # argmax 0; least expected cost 5
+    p_r = np.array([0.4, 0.0, 0.3, 0.3], np.float32)  # argmax 0; weighted median 2
+    for decision, r_bin, theta_bin in (("min_risk", 2, 5), ("argmax", 0, 0)):
+        plain = SmootherConfig(forgetting=1.0, likelihood_power=1.0, floor=0.0,
+                               decision=decision)  # the posterior is the network's output
+        pol = AlertPolicy(AlertConfig(min_confidence=0.1), BayesSmoother(4, 12, plain))
+        pol.step(0, 0.01, p_r, p_t, True, 1, False)
+        assert (pol.r_bin, pol.theta_bin) == (r_bin, theta_bin)
+        assert pol.r_conf == pytest.approx(p_r[r_bin]) and pol.theta_conf == pytest.approx(
+            p_t[theta_bin])

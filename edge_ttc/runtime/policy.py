@@ -12,8 +12,9 @@ Two small state machines, one per thread of the loop:
 - ``AlertPolicy`` (inference thread, every processed readout): while the object is present
   the smoother is updated with the network's softmaxes; when it is lost (or a new track
   begins) the smoother resets. An episode starts at τ <= ``tau_on_s`` with both confidences
-  (max posterior of R and of θ) >= ``min_confidence``, ends at τ > ``tau_off_s`` or a
-  confidence below ``min_confidence - confidence_hysteresis`` (no frame), or when the object
+  (the posterior mass of the R bin and of the θ bin it sends, read by ``edge_ttc.decode``)
+  >= ``min_confidence``, ends at τ > ``tau_off_s`` or a confidence below
+  ``min_confidence - confidence_hysteresis`` (no frame), or when the object
   is lost (one last ALERT flagged OBJECT_LOST). Inside an episode ALERTs go out at most
   ``max_rate_hz`` (on the sensor clock), flagged IMMINENT below ``tau_imminent_s`` and DEGRADED
   while the loop sheds or misses deadlines.
@@ -23,10 +24,10 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
 import numpy as np
 
 from edge_ttc.bins import R_EDGES_M, THETA_EDGES_DEG, bin_centres_r, bin_centres_theta
+from edge_ttc.decode import decide_one, r_cost, theta_cost
 from edge_ttc.profiles import AlertConfig
 from firmware_bridge.protocol import AlertFlags
 
@@ -77,15 +78,6 @@ class Presence:
                 "track": self.track, "acquisitions": self.acquisitions, "losses": self.losses}
 
 
-@nb.njit(cache=True, nogil=True)
-def _best(p):
-    k, v = 0, p[0]
-    for i in range(1, p.shape[0]):
-        if p[i] > v:
-            k, v = i, p[i]
-    return k, v
-
-
 def impact_table_mm() -> np.ndarray:
     """(4, 12, 2): the (x, y) in mm of each (R bin, θ bin) centre, the ALERT's impact point."""
     r = bin_centres_r(R_EDGES_M) * 1000.0
@@ -105,6 +97,10 @@ class AlertPolicy:
         self.smoother = smoother
         self.min_gap_us = 1e6 / cfg.max_rate_hz
         self.xy = impact_table_mm()
+        # The bins go out as evaluation reads them (edge_ttc.decode), with their posterior
+        # mass as the confidence.
+        self.min_risk = smoother.config.decision == "min_risk"
+        self.r_cost, self.theta_cost = r_cost(R_EDGES_M), theta_cost(THETA_EDGES_DEG)
         self.active = False
         self.track = 0
         self.last_alert_us = -(1 << 62)
@@ -131,8 +127,8 @@ class AlertPolicy:
             if not present:
                 return NO_ALERT
         post_r, post_t = sm.update(p_r, p_theta)
-        r, cr = _best(post_r)
-        th, ct = _best(post_t)
+        r, cr = decide_one(post_r, self.r_cost, self.min_risk)
+        th, ct = decide_one(post_t, self.theta_cost, self.min_risk)
         self.tau_s, self.r_bin, self.theta_bin = float(tau_s), int(r), int(th)
         self.r_conf, self.theta_conf = float(cr), float(ct)
         conf = min(self.r_conf, self.theta_conf)

@@ -5,6 +5,9 @@ For each recording folder: events -> ``filterbank.render`` (the runtime's kernel
 ``ModelRunner``) -> metrics over every readout from the object's first events to the impact;
 the Bayesian smoother (``runtime.smoother.smooth_sequence``, reset per recording) over the same
 readouts; and the classical looming baseline (``train.baseline``) over the same readouts.
+Bins are read from the softmaxes and posteriors by the profile's ``[smoother] decision``
+(``edge_ttc.decode``; the runtime reads its alerts' bins the same way); the report keeps the
+most-probable-bin figures beside them under ``argmax``.
 
 The report's top-level keys ``ttc_median_pct``, ``theta_err_deg``, ``r_err_mm``,
 ``by_ttc_interval``, ``smoothed``, ``n_readouts``, ``n_recordings`` and ``baseline`` are a
@@ -23,6 +26,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from edge_ttc.decode import decide, r_cost, theta_cost
 from edge_ttc.errors import EdgeTTCError
 from edge_ttc.train import baseline as B
 from edge_ttc.train.metrics import (
@@ -236,6 +240,15 @@ def _cat(scored: list[Scored], attr: str) -> np.ndarray:
     return np.concatenate([getattr(s, attr) for s in scored])
 
 
+def bins_of(p: np.ndarray, attr: str, decision: str) -> np.ndarray:
+    """The bins read from distributions ``p`` of field ``attr`` (p_r, post_theta, ...)."""
+    return decide(p, r_cost() if attr.endswith("_r") else theta_cost(), decision)
+
+
+def _bins(scored: list[Scored], attr: str, decision: str) -> np.ndarray:
+    return bins_of(_cat(scored, attr), attr, decision)
+
+
 def _metrics(tau, tau_hat, r, r_hat, th, th_hat, intervals, mask=None) -> dict[str, Any]:
     def block(m):
         return core_metrics(tau[m], None if tau_hat is None else tau_hat[m], r[m], r_hat[m],
@@ -247,7 +260,22 @@ def _metrics(tau, tau_hat, r, r_hat, th, th_hat, intervals, mask=None) -> dict[s
     return out
 
 
-def smoothed_windows(scored: list[Scored], windows_ms) -> list[dict[str, Any]]:
+def _at(picks, attr: str, decision: str) -> np.ndarray:
+    """The bins read at each pick's readout."""
+    p = np.array([getattr(s, attr)[k] for s, k in picks]).reshape(len(picks), -1)
+    return bins_of(p, attr, decision)
+
+
+def _through(picks, attr: str, decision: str) -> np.ndarray:
+    """The bins (or, for "r"/"theta", the truth) at every readout up to each pick's."""
+    parts = [getattr(s, attr)[:k + 1] for s, k in picks]
+    if attr in ("r", "theta"):
+        return np.concatenate(parts or [[]]).astype(np.int64)
+    return np.concatenate([bins_of(q, attr, decision) for q in parts] or [[]]).astype(np.int64)
+
+
+def smoothed_windows(scored: list[Scored], windows_ms,
+                     decision: str = "min_risk") -> list[dict[str, Any]]:
     """Posterior after integrating T_start → τ = w (one estimate per recording and window),
     next to the raw network output at that same readout and the raw outputs' mean error over
     the window (what a reader without the smoother would have seen meanwhile)."""
@@ -260,21 +288,14 @@ def smoothed_windows(scored: list[Scored], windows_ms) -> list[dict[str, Any]]:
                 picks.append((s, int(idx[-1])))
         r = np.array([s.r[k] for s, k in picks], np.int64)
         th = np.array([s.theta[k] for s, k in picks], np.int64)
-        sm = core_metrics(np.ones(r.size), None, r,
-                          np.array([s.post_r[k].argmax() for s, k in picks], np.int64), th,
-                          np.array([s.post_theta[k].argmax() for s, k in picks], np.int64))
-        raw = core_metrics(np.ones(r.size), None, r,
-                           np.array([s.p_r[k].argmax() for s, k in picks], np.int64), th,
-                           np.array([s.p_theta[k].argmax() for s, k in picks], np.int64))
-        within = [np.arange(k + 1) for _, k in picks]  # every readout of the window
-        wr = np.concatenate([s.r[i] for (s, _), i in zip(picks, within, strict=True)] or [[]])
-        wth = np.concatenate([s.theta[i] for (s, _), i in zip(picks, within, strict=True)]
-                             or [[]])
-        mean = core_metrics(np.ones(wr.size), None, wr.astype(np.int64), np.concatenate(
-            [s.p_r[i].argmax(1) for (s, _), i in zip(picks, within, strict=True)] or [[]]
-        ).astype(np.int64), wth.astype(np.int64), np.concatenate(
-            [s.p_theta[i].argmax(1) for (s, _), i in zip(picks, within, strict=True)] or [[]]
-        ).astype(np.int64))
+        one = np.ones(r.size)
+        sm = core_metrics(one, None, r, _at(picks, "post_r", decision), th,
+                          _at(picks, "post_theta", decision))
+        raw = core_metrics(one, None, r, _at(picks, "p_r", decision), th,
+                           _at(picks, "p_theta", decision))
+        wr, wth = _through(picks, "r", decision), _through(picks, "theta", decision)
+        mean = core_metrics(np.ones(wr.size), None, wr, _through(picks, "p_r", decision), wth,
+                            _through(picks, "p_theta", decision))
         rows.append({"window": f"T_start-{w:g}ms", "end_ms": w, "n_recordings": len(picks),
                      "theta_err_deg": sm["theta_err_deg"], "r_err_mm": sm["r_err_mm"],
                      "theta_err_paper": sm["theta_err_paper"], "r_err_paper": sm["r_err_paper"],
@@ -287,14 +308,15 @@ def smoothed_windows(scored: list[Scored], windows_ms) -> list[dict[str, Any]]:
 def build_report(scored: list[Scored], profile, smoother_cfg) -> dict[str, Any]:
     tau, r, th = _cat(scored, "tau"), _cat(scored, "r"), _cat(scored, "theta")
     tau_hat = _cat(scored, "tau_hat")
-    r_hat, th_hat = _cat(scored, "p_r").argmax(1), _cat(scored, "p_theta").argmax(1)
-    sr_hat, sth_hat = _cat(scored, "post_r").argmax(1), _cat(scored, "post_theta").argmax(1)
+    decision = smoother_cfg.decision
+    r_hat, th_hat = _bins(scored, "p_r", decision), _bins(scored, "p_theta", decision)
+    sr_hat, sth_hat = _bins(scored, "post_r", decision), _bins(scored, "post_theta", decision)
     intervals = intervals_for(profile.name, float(tau.max()))
     windows = windows_for(profile.name, intervals)
 
     cnn = _metrics(tau, tau_hat, r, r_hat, th, th_hat, intervals)
     smoothed = _metrics(tau, None, r, sr_hat, th, sth_hat, intervals)
-    smoothed["windows"] = smoothed_windows(scored, windows)
+    smoothed["windows"] = smoothed_windows(scored, windows, decision)
     smoothed["config"] = _plain_cfg(smoother_cfg)
     smoothed["description"] = ("posterior_t ∝ ((1−ε)·posterior_{t−1} + ε·uniform) · p_t^β, "
                                "reset at each recording's first readout; 'windows' integrate "
@@ -334,6 +356,8 @@ def build_report(scored: list[Scored], profile, smoother_cfg) -> dict[str, Any]:
         "by_ttc_interval": cnn["by_ttc_interval"],
         "smoothed": smoothed,
         "baseline": base,
+        "decision": decision,
+        "argmax": _argmax_block(scored, tau, r, th),
         "paper": paper,
         "checks": {
             "beats_paper": {k: bool(cnn[k] < paper[k]) for k in METRIC_KEYS},
@@ -344,7 +368,7 @@ def build_report(scored: list[Scored], profile, smoother_cfg) -> dict[str, Any]:
         "in_view_only": core_metrics(*(a[m] for a, m in
                                        zip((tau, tau_hat, r, r_hat, th, th_hat),
                                            [_cat(scored, "in_view")] * 6, strict=True))),
-        "per_recording": [_per_recording(s) for s in scored],
+        "per_recording": [_per_recording(s, decision) for s in scored],
     }
     return report
 
@@ -359,13 +383,25 @@ def _plain_cfg(cfg) -> dict:
     return dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg) else dict(cfg or {})
 
 
-def _per_recording(s: Scored) -> dict[str, Any]:
-    m = core_metrics(s.tau, s.tau_hat, s.r, s.p_r.argmax(1), s.theta, s.p_theta.argmax(1))
+def _argmax_block(scored: list[Scored], tau, r, th) -> dict[str, Any]:
+    """The raw and smoothed θ and R errors read as the most probable bins, for comparison."""
+    keys = ("theta_err_deg", "r_err_mm")
+    raw = core_metrics(tau, None, r, _bins(scored, "p_r", "argmax"), th,
+                       _bins(scored, "p_theta", "argmax"))
+    sm = core_metrics(tau, None, r, _bins(scored, "post_r", "argmax"), th,
+                      _bins(scored, "post_theta", "argmax"))
+    return {**{k: raw[k] for k in keys}, "smoothed": {k: sm[k] for k in keys}}
+
+
+def _per_recording(s: Scored, decision: str) -> dict[str, Any]:
+    m = core_metrics(s.tau, s.tau_hat, s.r, bins_of(s.p_r, "p_r", decision), s.theta,
+                     bins_of(s.p_theta, "p_theta", decision))
     return {"name": s.name, "n_readouts": int(s.t_us.size), "r_bin": int(s.r[0]),
             "theta_bin": int(s.theta[0]), "flight_ms": float(s.tau[0] * 1000.0),
             **{k: m[k] for k in ("ttc_median_pct", "theta_err_deg", "r_err_mm")},
-            "smoothed_final": {"r_bin": int(s.post_r[-1].argmax()),
-                               "theta_bin": int(s.post_theta[-1].argmax())}}
+            "smoothed_final": {"r_bin": int(bins_of(s.post_r[-1], "post_r", decision)),
+                               "theta_bin": int(bins_of(s.post_theta[-1], "post_theta",
+                                                        decision))}}
 
 
 # The grid ``fit_smoother`` searches: forgetting ε and likelihood power β (temperature).
@@ -387,10 +423,13 @@ def with_smoother_overrides(cfg, items: list[str]):
         key = key.removeprefix("smoother.")
         if key not in known:
             raise ConfigError(f"unknown smoother key {key!r}; known: {sorted(known)}")
+        if key == "decision":
+            changes[key] = str(value)
+            continue
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(f"smoother {key} must be a number, got {value!r}")
         changes[key] = float(value)
-    return dataclasses.replace(cfg, **changes)
+    return dataclasses.replace(cfg, **changes)  # SmootherConfig checks the values
 
 
 def resmooth(scored: list[Scored], cfg) -> None:
@@ -429,8 +468,8 @@ def fit_smoother(scored: list[Scored], profile, base_cfg) -> dict[str, Any]:
                              "reachable_confidence": reach, "alerts_possible": False})
                 continue
             resmooth(scored, cfg)
-            m = core_metrics(r, None, r, _cat(scored, "post_r").argmax(1), th,
-                             _cat(scored, "post_theta").argmax(1))
+            m = core_metrics(r, None, r, _bins(scored, "post_r", cfg.decision), th,
+                             _bins(scored, "post_theta", cfg.decision))
             rows.append({"forgetting": eps, "likelihood_power": beta,
                          "reachable_confidence": reach, "alerts_possible": True,
                          "theta_err_deg": m["theta_err_deg"], "r_err_mm": m["r_err_mm"],
@@ -441,14 +480,14 @@ def fit_smoother(scored: list[Scored], profile, base_cfg) -> dict[str, Any]:
         raise EvalError(f"profile {profile.name!r}: [alerts] min_confidence + "
                         f"confidence_hysteresis = {need:g}, which no smoother setting of the "
                         "grid can reach; lower them")
-    # Equal errors (every β at ε = 1 gives the raw argmax): take the surest, the alerts' case.
+    # Equal errors (every β at ε = 1 gives the raw estimates): take the surest, the alerts' case.
     best = min(usable, key=lambda row: (round(row["score"], 9), -row["reachable_confidence"]))
     cfg = dataclasses.replace(base_cfg, forgetting=best["forgetting"],
                               likelihood_power=best["likelihood_power"])
     resmooth(scored, cfg)
     return {"best": dataclasses.asdict(cfg), "grid": rows,
-            "raw": {k: core_metrics(r, None, r, _cat(scored, "p_r").argmax(1), th,
-                                    _cat(scored, "p_theta").argmax(1))[k]
+            "raw": {k: core_metrics(r, None, r, _bins(scored, "p_r", cfg.decision), th,
+                                    _bins(scored, "p_theta", cfg.decision))[k]
                     for k in ("theta_err_deg", "r_err_mm")}}
 
 

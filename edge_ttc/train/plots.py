@@ -27,14 +27,15 @@ def _plt():
 
 def write_plots(scored, report: dict[str, Any], profile, folder: Path) -> dict[str, str]:
     folder.mkdir(parents=True, exist_ok=True)
+    decision = report.get("decision", "argmax")
     out = {
         "tau_pred_vs_true": _tau_scatter(scored, report, folder / "tau_pred_vs_true.png"),
         "error_by_interval": _interval_bars(report, folder / "error_by_interval.png"),
-        "confusion_theta": _confusion(scored, "theta", folder / "confusion_theta.png"),
-        "confusion_r": _confusion(scored, "r", folder / "confusion_r.png"),
+        "confusion_theta": _confusion(scored, "theta", decision, folder / "confusion_theta.png"),
+        "confusion_r": _confusion(scored, "r", decision, folder / "confusion_r.png"),
     }
     pick = max(scored, key=lambda s: s.t_us.size)  # the longest flight shows the most
-    out["posterior"] = _posterior(pick, folder / f"posterior_{pick.name}.png")
+    out["posterior"] = _posterior(pick, decision, folder / f"posterior_{pick.name}.png")
     return {k: str(v) for k, v in out.items()}
 
 
@@ -93,14 +94,16 @@ def _interval_bars(report, path: Path) -> Path:
     return path
 
 
-def _confusion(scored, which: str, path: Path) -> Path:
+def _confusion(scored, which: str, decision: str, path: Path) -> Path:
+    from edge_ttc.train.evaluate import bins_of
+
     plt = _plt()
     true = np.concatenate([getattr(s, which) for s in scored])
     p_attr, post_attr = ("p_theta", "post_theta") if which == "theta" else ("p_r", "post_r")
     n = getattr(scored[0], p_attr).shape[1]
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.6))
     for ax, attr, title in ((axes[0], p_attr, "CNN"), (axes[1], post_attr, "CNN + smoother")):
-        pred = np.concatenate([getattr(s, attr) for s in scored]).argmax(1)
+        pred = bins_of(np.concatenate([getattr(s, attr) for s in scored]), attr, decision)
         m = np.zeros((n, n))
         np.add.at(m, (true, pred), 1)
         m = m / np.maximum(m.sum(1, keepdims=True), 1)
@@ -116,16 +119,19 @@ def _confusion(scored, which: str, path: Path) -> Path:
     return path
 
 
-def _posterior(s, path: Path) -> Path:
+def _posterior(s, decision: str, path: Path) -> Path:
+    from edge_ttc.train.evaluate import bins_of
+
     plt = _plt()
     tau_ms = s.tau * 1000
     fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
-    for ax, post, raw, true, name in ((axes[0], s.post_theta, s.p_theta, s.theta, "θ bin"),
-                                      (axes[1], s.post_r, s.p_r, s.r, "R bin")):
+    for ax, post, raw, true, name in ((axes[0], s.post_theta, "p_theta", s.theta, "θ bin"),
+                                      (axes[1], s.post_r, "p_r", s.r, "R bin")):
         extent = (tau_ms[0], tau_ms[-1], -0.5, post.shape[1] - 0.5)
         ax.imshow(post.T, aspect="auto", origin="lower", extent=extent, cmap="viridis",
                   vmin=0, vmax=1, interpolation="nearest")
-        ax.plot(tau_ms, raw.argmax(1), ".", color="white", ms=3, label="network argmax")
+        ax.plot(tau_ms, bins_of(getattr(s, raw), raw, decision), ".", color="white", ms=3,
+                label=f"network ({decision.replace('_', '-')})")
         ax.plot(tau_ms, true, "-", color="red", lw=1.5, label="truth")
         ax.set_ylabel(name)
         ax.legend(loc="upper right", fontsize=8)
