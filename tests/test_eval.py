@@ -61,6 +61,11 @@ def test_report_holds_the_contract_keys_and_is_json(report, tmp_path):
         assert np.isfinite(report[key])
     assert set(report["checks"]) == {"beats_paper", "smoothed_better_than_raw",
                                      "cnn_better_than_baseline"}
+    u = report["uncertainty"]
+    assert u["n_recordings"] == 2 and "cnn-baseline.theta_err_deg" in u["differences"]
+    for key in ("ttc_median_pct", "theta_err_deg", "r_err_mm"):
+        lo, hi = u["ci95"][f"cnn.{key}"]
+        assert lo <= report[key] <= hi
     E.write_report(report, tmp_path / "r.json")
     back = json.loads((tmp_path / "r.json").read_text())
     assert back["n_readouts"] == report["n_readouts"]

@@ -358,6 +358,8 @@ def build_report(scored: list[Scored], profile, smoother_cfg) -> dict[str, Any]:
         "baseline": base,
         "decision": decision,
         "argmax": _argmax_block(scored, tau, r, th),
+        "uncertainty": _uncertainty(scored, (tau, r, th), (tau_hat, r_hat, th_hat),
+                                    (sr_hat, sth_hat), (b_tau, b_r, b_th)),
         "paper": paper,
         "checks": {
             "beats_paper": {k: bool(cnn[k] < paper[k]) for k in METRIC_KEYS},
@@ -381,6 +383,28 @@ def _plain_cfg(cfg) -> dict:
     import dataclasses
 
     return dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg) else dict(cfg or {})
+
+
+def _uncertainty(scored: list[Scored], truth, cnn, smoothed, base) -> dict[str, Any]:
+    """Bootstrap intervals of the headline figures and of the differences the checks read."""
+    from edge_ttc.train.uncertainty import bootstrap
+
+    tau, r, th = truth
+    tc, rc = theta_cost(), r_cost()
+
+    def errors(name, est):
+        t_hat, r_hat, th_hat = est
+        out = {f"{name}.theta_err_deg": tc[th_hat, th], f"{name}.r_err_mm": rc[r_hat, r]}
+        if t_hat is not None:
+            out[f"{name}.ttc_median_pct"] = 100.0 * np.abs(t_hat - tau) / tau
+        return out
+
+    errs = {**errors("cnn", cnn), **errors("baseline", base),
+            **errors("smoothed", (None, *smoothed))}
+    pairs = {f"cnn-baseline.{k}": (f"cnn.{k}", f"baseline.{k}") for k in METRIC_KEYS}
+    pairs.update({f"smoothed-cnn.{k}": (f"smoothed.{k}", f"cnn.{k}")
+                  for k in ("theta_err_deg", "r_err_mm")})
+    return bootstrap(errs, [s.t_us.size for s in scored], pairs)
 
 
 def _argmax_block(scored: list[Scored], tau, r, th) -> dict[str, Any]:
@@ -557,6 +581,7 @@ def format_tables(report: dict[str, Any]) -> str:
         f"| CNN + smoother | – | {sm['theta_err_deg']:.2f} | {sm['r_err_mm']:.2f} |",
         f"| looming baseline | {b['ttc_median_pct']:.2f} | {b['theta_err_deg']:.2f} | "
         f"{b['r_err_mm']:.2f} |",
+        *_interval_rows(report.get("uncertainty")),
         "",
         "| τ interval | readouts | CNN τ % | CNN θ ° | CNN R mm | smoothed θ ° | smoothed R mm "
         "| baseline τ % | baseline θ ° | baseline R mm |",
@@ -580,6 +605,30 @@ def format_tables(report: dict[str, Any]) -> str:
     lines += ["", f"smoother: forgetting {cfg.get('forgetting')}, likelihood power "
                   f"{cfg.get('likelihood_power')}, floor {cfg.get('floor')}"]
     return "\n".join(lines)
+
+
+def _interval_rows(u: dict[str, Any] | None) -> list[str]:
+    """The bootstrap's 95 % intervals under the headline table (older reports have none)."""
+    if not u:
+        return []
+    ci, diff = u["ci95"], u["differences"]
+
+    def cell(key):
+        lo, hi = ci.get(key, (float("nan"),) * 2)
+        return f"{lo:.2f}–{hi:.2f}"
+
+    def dcell(key):
+        d = diff[key]
+        return f"{d['ci95'][0]:+.2f} to {d['ci95'][1]:+.2f} ({d['share_lower']:.0%})"
+
+    rows = [f"| CNN, 95 % interval | {cell('cnn.ttc_median_pct')} | {cell('cnn.theta_err_deg')} "
+            f"| {cell('cnn.r_err_mm')} |",
+            f"| CNN − baseline, 95 % interval (share of resamples where the CNN is lower) | "
+            f"{dcell('cnn-baseline.ttc_median_pct')} | {dcell('cnn-baseline.theta_err_deg')} | "
+            f"{dcell('cnn-baseline.r_err_mm')} |",
+            f"| smoothed − CNN, likewise | – | {dcell('smoothed-cnn.theta_err_deg')} | "
+            f"{dcell('smoothed-cnn.r_err_mm')} |"]
+    return [*rows, "", f"intervals: {u['method']}, over {u['n_recordings']} recordings"]
 
 
 def evaluate_recordings(model, recordings, profile=None, batch: int = 64) -> dict[str, Any]:
