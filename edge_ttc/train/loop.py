@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from edge_ttc.decode import decide, r_cost, theta_cost
 from edge_ttc.errors import EdgeTTCError
 from edge_ttc.train.checkpoint import save_checkpoint
 from edge_ttc.train.config import TrainConfig
@@ -203,8 +204,10 @@ def _to(device, *tensors):
 
 
 @torch.no_grad()
-def validate(model: TTCNet, loader, cfg: TrainConfig, device, tau_unit_s: float) -> dict:
-    """Losses and the paper's metrics over the validation examples."""
+def validate(model: TTCNet, loader, cfg: TrainConfig, device, tau_unit_s: float,
+             decision: str = "min_risk") -> dict:
+    """Losses and the paper's metrics over the validation examples, the bins read by
+    ``decision`` as evaluation and the runtime read them (``edge_ttc.decode``)."""
     model.eval()
     sums, n = np.zeros(4), 0
     rows: dict[str, list[np.ndarray]] = {k: [] for k in
@@ -216,9 +219,11 @@ def validate(model: TTCNet, loader, cfg: TrainConfig, device, tau_unit_s: float)
         b = int(tau.shape[0])
         sums += b * np.array([float(total), *(float(p) for p in parts)])
         n += b
-        for key, v in (("tau", tau), ("tau_hat", out[0]), ("r", r), ("r_hat", out[1].argmax(1)),
-                       ("th", th), ("th_hat", out[2].argmax(1))):
+        for key, v in (("tau", tau), ("tau_hat", out[0]), ("r", r), ("th", th)):
             rows[key].append(v.detach().cpu().numpy())
+        rows["r_hat"].append(decide(torch.softmax(out[1], 1).cpu().numpy(), r_cost(), decision))
+        rows["th_hat"].append(decide(torch.softmax(out[2], 1).cpu().numpy(), theta_cost(),
+                                     decision))
     model.train()
     if n == 0:
         raise TrainError("the validation part holds no examples")
@@ -454,7 +459,7 @@ class Trainer:
             row.update(self._train_epoch(epoch))
             if d.main:
                 row.update(validate(self.model, self.val_loader, cfg, self.device,
-                                    self.tau_unit_s))
+                                    self.tau_unit_s, self.profile.smoother.decision))
                 row["val_score"] = selection_score(
                     {k: row[f"val_{k}"] for k in SCORE_KEYS}, self.profile.name)
                 key = row["val_score"] if cfg.select == "score" else row["val_loss"]
