@@ -604,6 +604,12 @@ def format_tables(report: dict[str, Any]) -> str:
     cfg = sm["config"]
     lines += ["", f"smoother: forgetting {cfg.get('forgetting')}, likelihood power "
                   f"{cfg.get('likelihood_power')}, floor {cfg.get('floor')}"]
+    am = report.get("argmax")
+    if am and report.get("decision") == "min_risk":
+        lines += ["", f"bins read by least expected cost (`{report['decision']}`); read as the "
+                      f"most probable bins instead: CNN θ {am['theta_err_deg']:.2f}°, R "
+                      f"{am['r_err_mm']:.2f} mm; smoothed θ {am['smoothed']['theta_err_deg']:.2f}°,"
+                      f" R {am['smoothed']['r_err_mm']:.2f} mm"]
     return "\n".join(lines)
 
 
