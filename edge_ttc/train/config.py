@@ -118,11 +118,12 @@ PRESETS: dict[str, TrainConfig] = {
     # ball preset trains beside it. (The previous model, on 1 000 shots: 20 epochs of 1.9 min
     # before training steps got 2x faster; on the paper's 20×240×240: 8 epochs of 5.5 min.)
     "dart": TrainConfig(epochs=16, **_CPU, model=ModelOverrides(coord_channels=2)),
-    # ~52 000 training examples (800 drops, every 2nd 3 ms readout, one augmented copy each):
-    # 17 epochs of ~2.6 min with one torch thread beside the dart; τ reaches 0.35 s, hence the
-    # larger τ unit. The mean absolute relative τ error (a median's loss, like the metric) and
-    # 8 soft-argmax keypoints: on the held-out drops τ 17.66 -> 17.50 %, θ 10.55 -> 9.89°,
-    # R 16.59 -> 15.64 mm against the squared error without keypoints (RESULTS.md).
+    # ~53 000 training examples (2 000 drops, every 5th 3 ms readout, one augmented copy each:
+    # more drops and fewer readouts of each than 800 drops at every 2nd, at the same epoch
+    # cost); 17 epochs of ~2.6 min beside a dart training in a calm phase of this VM, 12 of
+    # 3.4-4.5 min in a slow one before the cap. τ reaches 0.35 s, hence the larger τ unit. The
+    # mean absolute relative τ error (a median's loss, like the metric) and 8 soft-argmax
+    # keypoints (RESULTS.md, profiles/models/README.md).
     "ball": TrainConfig(epochs=17, **{**_CPU, "tau_loss": "l1_rel"},
                         model=ModelOverrides(tau_scale_s=0.2, coord_channels=2, keypoints=8)),
     # CI: a narrow network and a small batch so a few hundred examples train in seconds.
