@@ -504,7 +504,7 @@ def fit_smoother(scored: list[Scored], profile, base_cfg) -> dict[str, Any]:
         raise EvalError(f"profile {profile.name!r}: [alerts] min_confidence + "
                         f"confidence_hysteresis = {need:g}, which no smoother setting of the "
                         "grid can reach; lower them")
-    # Equal errors (every β at ε = 1 gives the raw estimates): take the surest, the alerts' case.
+    # Equal errors (settings that read the same bins): take the surest, the alerts' case.
     best = min(usable, key=lambda row: (round(row["score"], 9), -row["reachable_confidence"]))
     cfg = dataclasses.replace(base_cfg, forgetting=best["forgetting"],
                               likelihood_power=best["likelihood_power"])
