@@ -227,3 +227,13 @@ def test_bins_are_read_by_the_profiles_decision_and_the_argmax_figures_are_kept(
         assert by_argmax["smoothed"][key] == report["argmax"]["smoothed"][key]
     with pytest.raises(ConfigError, match="decision must be one of"):
         E.with_smoother_overrides(profile.smoother, ["decision=mode"])
+
+
+def test_a_window_no_recording_reaches_is_empty_not_an_error():
+    profile = load_profile("dart")
+    predict, _ = E.open_model(U.quick_model("dart"), "dart")
+    scored = [E.score_recording(rec, profile, predict, profile.smoother)
+              for rec in E.list_recordings(U.heldout_recordings("dart"))]
+    far, near = E.smoothed_windows(scored, (10_000.0, 10.0))
+    assert far["n_recordings"] == 0 and np.isnan(far["theta_err_deg"])
+    assert near["n_recordings"] == len(scored) and np.isfinite(near["theta_err_deg"])

@@ -261,17 +261,19 @@ def _metrics(tau, tau_hat, r, r_hat, th, th_hat, intervals, mask=None) -> dict[s
 
 
 def _at(picks, attr: str, decision: str) -> np.ndarray:
-    """The bins read at each pick's readout."""
-    p = np.array([getattr(s, attr)[k] for s, k in picks]).reshape(len(picks), -1)
-    return bins_of(p, attr, decision)
+    """The bins read at each pick's readout (none for no picks)."""
+    if not picks:
+        return np.zeros(0, np.int64)
+    return bins_of(np.stack([getattr(s, attr)[k] for s, k in picks]), attr, decision)
 
 
-def _through(picks, attr: str, decision: str) -> np.ndarray:
-    """The bins (or, for "r"/"theta", the truth) at every readout up to each pick's."""
+def _through(picks, attr: str, decision: str | None = None) -> np.ndarray:
+    """Over every readout up to each pick's: the bins read from ``attr``, or with no
+    ``decision`` the field itself (the true bins)."""
     parts = [getattr(s, attr)[:k + 1] for s, k in picks]
-    if attr in ("r", "theta"):
-        return np.concatenate(parts or [[]]).astype(np.int64)
-    return np.concatenate([bins_of(q, attr, decision) for q in parts] or [[]]).astype(np.int64)
+    if decision is not None:
+        parts = [bins_of(q, attr, decision) for q in parts]
+    return np.concatenate(parts or [np.zeros(0, np.int64)]).astype(np.int64)
 
 
 def smoothed_windows(scored: list[Scored], windows_ms,
@@ -293,7 +295,7 @@ def smoothed_windows(scored: list[Scored], windows_ms,
                           _at(picks, "post_theta", decision))
         raw = core_metrics(one, None, r, _at(picks, "p_r", decision), th,
                            _at(picks, "p_theta", decision))
-        wr, wth = _through(picks, "r", decision), _through(picks, "theta", decision)
+        wr, wth = _through(picks, "r"), _through(picks, "theta")
         mean = core_metrics(np.ones(wr.size), None, wr, _through(picks, "p_r", decision), wth,
                             _through(picks, "p_theta", decision))
         rows.append({"window": f"T_start-{w:g}ms", "end_ms": w, "n_recordings": len(picks),
