@@ -90,6 +90,19 @@ def test_a_keypoint_network_exports_with_parity():
     assert "Softmax" in {n.op_type for n in model.graph.node}
 
 
+def test_an_exponential_tau_network_exports_with_parity():
+    """τ = tau_scale_s · exp(z) (ModelConfig.tau_output) is part of the exported graph."""
+    import dataclasses
+
+    from export.onnx_export import build_onnx
+
+    torch.manual_seed(6)
+    net = TTCNet(dataclasses.replace(SMALL, tau_output="exp")).eval()
+    model = build_onnx(net, load_profile("dart"))
+    _assert_onnx_matches_torch(model, net, np.random.default_rng(7), 3)
+    assert "Exp" in {n.op_type for n in model.graph.node}
+
+
 @pytest.mark.parametrize("qmax, w_type", [(127, "uint8"), (64, "int8")])
 def test_stem_sums_are_exact_at_their_extremes(qmax, w_type):
     """Full-scale weights on full-scale inputs: ORT's uint8 x int8 kernel saturates each pair

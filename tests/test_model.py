@@ -101,3 +101,19 @@ def test_coordinate_maps_start_silent_and_stay_out_of_the_checkpoint():
     with torch.no_grad():
         net.coord_conv.weight.fill_(0.1)
     assert not torch.equal(net.predict(x)[0], plain.predict(x)[0])
+
+
+def test_exponential_tau_is_the_linear_heads_value_exponentiated():
+    """tau_output="exp" changes only how the τ head's value becomes seconds: same weights,
+    τ_exp = s · exp(τ_linear / s), positive whatever the input."""
+    torch.manual_seed(2)
+    lin = TTCNet(ModelConfig(input_size=112, tau_scale_s=0.2)).eval()
+    exp = TTCNet(ModelConfig(input_size=112, tau_scale_s=0.2, tau_output="exp")).eval()
+    exp.load_state_dict(lin.state_dict())
+    x = torch.randint(0, 256, (4, 20, 112, 112), dtype=torch.uint8)
+    t_lin, r_lin, _ = lin(x)
+    t_exp, r_exp, _ = exp(x)
+    assert torch.allclose(t_exp, 0.2 * torch.exp(t_lin / 0.2), rtol=1e-5)
+    assert bool((t_exp > 0).all()) and torch.equal(r_lin, r_exp)
+    with pytest.raises(ConfigError, match="tau_output"):
+        ModelConfig(tau_output="log")

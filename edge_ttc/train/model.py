@@ -46,6 +46,7 @@ from edge_ttc.errors import ConfigError
 
 STEM_KERNEL = 4
 INT8_MAX = 127
+TAU_OUTPUTS = ("linear", "exp")
 U8S8_EXACT_QMAX = 64  # 2 · 255 · 64 = 32 640 <= 32 767: a saturating int16 pair sum is exact
 
 
@@ -60,6 +61,11 @@ class ModelConfig:
     n_r: int = 4
     n_theta: int = 12
     tau_scale_s: float = 0.05  # the τ output is tau_scale_s × (network value): O(1) targets
+    # "linear": τ = tau_scale_s · z (older checkpoints); "exp": τ = tau_scale_s · exp(z). τ
+    # spans two decades (a ball: 5-350 ms) and the metric is relative; with exp a step in z is
+    # the same relative change of τ everywhere, so a relative loss pulls equally hard on every
+    # readout (linear: s/τ times harder near impact), and τ is positive by construction.
+    tau_output: str = "linear"
     # Constant x, y maps (−1…1) appended to the first 30×30 map (CoordConv). Convolutions are
     # translation-equivariant and max-pooling drops the phase inside a cell, so without them
     # the heads know where the object is only to the 8×8 cell, and near the image centre, where
@@ -81,6 +87,9 @@ class ModelConfig:
         if not 0 <= self.keypoints <= self.widths[1]:
             raise ConfigError(f"keypoints must be 0..{self.widths[1]} (the second convolution's "
                               f"channels), got {self.keypoints}")
+        if self.tau_output not in TAU_OUTPUTS:
+            raise ConfigError(f"tau_output must be one of {list(TAU_OUTPUTS)}, "
+                              f"got {self.tau_output!r}")
         if not 1 <= self.stem_qmax <= INT8_MAX:
             raise ConfigError(f"stem_qmax must be 1..{INT8_MAX}, got {self.stem_qmax}")
 
@@ -229,7 +238,8 @@ class TTCNet(nn.Module):
         x = F.elu(self.conv6(x))
         x = x.flatten(1) if kp is None else torch.cat([x.flatten(1), kp], dim=1)
         h = F.elu(self.hidden(x))
-        tau = self.tau_head(h).squeeze(1) * self.config.tau_scale_s
+        z = self.tau_head(h).squeeze(1)
+        tau = (torch.exp(z) if self.config.tau_output == "exp" else z) * self.config.tau_scale_s
         return tau, self.r_head(h), self.theta_head(h)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
