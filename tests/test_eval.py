@@ -237,3 +237,13 @@ def test_a_window_no_recording_reaches_is_empty_not_an_error():
     far, near = E.smoothed_windows(scored, (10_000.0, 10.0))
     assert far["n_recordings"] == 0 and np.isnan(far["theta_err_deg"])
     assert near["n_recordings"] == len(scored) and np.isfinite(near["theta_err_deg"])
+
+
+def test_the_in_view_split_partitions_the_readouts_and_is_tabled(report):
+    """``in_view_only`` (object overlapping the crop) and its ``outside`` complement cover every
+    readout once; the tables print both, with the baseline on the same readouts."""
+    iv = report["in_view_only"]
+    assert iv["n"] + iv["outside"]["n"] == report["n_readouts"]
+    assert iv["baseline"]["n"] == iv["n"] > 0
+    text = E.format_tables(report)
+    assert f"object inside the crop: {iv['n']} of {report['n_readouts']} readouts" in text

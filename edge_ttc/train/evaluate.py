@@ -369,12 +369,23 @@ def build_report(scored: list[Scored], profile, smoother_cfg) -> dict[str, Any]:
                 k: bool(smoothed[k] < cnn[k]) for k in ("theta_err_deg", "r_err_mm")},
             "cnn_better_than_baseline": {k: bool(cnn[k] < base[k]) for k in METRIC_KEYS},
         },
-        "in_view_only": core_metrics(*(a[m] for a, m in
-                                       zip((tau, tau_hat, r, r_hat, th, th_hat),
-                                           [_cat(scored, "in_view")] * 6, strict=True))),
+        "in_view_only": _in_view_block(_cat(scored, "in_view"), (tau, r, th),
+                                       (tau_hat, r_hat, th_hat), (b_tau, b_r, b_th)),
         "per_recording": [_per_recording(s, decision) for s in scored],
     }
     return report
+
+
+def _in_view_block(in_view: np.ndarray, truth, cnn, base) -> dict[str, Any]:
+    """The CNN's metrics over the readouts whose object overlaps the crop (``labels.in_view``),
+    the baseline's beside them: the others hold only the filterbank's trace of an object that
+    has left the field (a ball landing off-axis leaves it some 10-100 ms before impact)."""
+    tau, r, th = truth
+
+    def on(est, m):
+        return core_metrics(tau[m], est[0][m], r[m], est[1][m], th[m], est[2][m])
+
+    return {**on(cnn, in_view), "baseline": on(base, in_view), "outside": on(cnn, ~in_view)}
 
 
 def _reduction(short: float, long: float) -> float:
@@ -606,6 +617,15 @@ def format_tables(report: dict[str, Any]) -> str:
     cfg = sm["config"]
     lines += ["", f"smoother: forgetting {cfg.get('forgetting')}, likelihood power "
                   f"{cfg.get('likelihood_power')}, floor {cfg.get('floor')}"]
+    iv = report.get("in_view_only") or {}
+    if iv.get("n") and "outside" in iv:
+        ivb, out = iv["baseline"], iv["outside"]
+        lines += ["", f"object inside the crop: {iv['n']} of {report['n_readouts']} readouts, "
+                      f"CNN τ {iv['ttc_median_pct']:.2f} %, θ {iv['theta_err_deg']:.2f}°, R "
+                      f"{iv['r_err_mm']:.2f} mm (baseline {ivb['ttc_median_pct']:.2f} %, "
+                      f"{ivb['theta_err_deg']:.2f}°, {ivb['r_err_mm']:.2f} mm); outside it, "
+                      f"the filterbank's trace only: CNN τ {_f(out, 'ttc_median_pct')} %, θ "
+                      f"{_f(out, 'theta_err_deg')}°, R {_f(out, 'r_err_mm')} mm"]
     am = report.get("argmax")
     if am and report.get("decision") == "min_risk":
         lines += ["", f"bins read by least expected cost (`{report['decision']}`); read as the "
@@ -613,6 +633,10 @@ def format_tables(report: dict[str, Any]) -> str:
                       f"{am['r_err_mm']:.2f} mm; smoothed θ {am['smoothed']['theta_err_deg']:.2f}°,"
                       f" R {am['smoothed']['r_err_mm']:.2f} mm"]
     return "\n".join(lines)
+
+
+def _f(block: dict[str, Any], key: str) -> str:
+    return f"{block[key]:.2f}" if block.get("n") else "–"
 
 
 def _interval_rows(u: dict[str, Any] | None) -> list[str]:
