@@ -49,30 +49,42 @@ def _recording_events(path: Path):
 def parity_inputs(profile, recordings: list[str | os.PathLike] | None = None,
                   limit: int = 64) -> np.ndarray:
     """Up to ``limit`` non-empty CHW readouts from the recordings (folders or event files);
-    without recordings, from the built-in looming-disc recording."""
-    sources = []
+    without recordings, from the built-in looming-disc recording.
+
+    At most ``limit`` recordings, spread over the list, are read, one at a time, and each gives
+    at most its share of readouts, spread over the recording: a development set of 500 ball
+    drops rendered whole is some 15 GB of readouts, and the check needs 64."""
     if recordings:
+        paths = []
         for r in recordings:
             p = Path(r)
-            folders = sorted(q for q in p.iterdir() if (q / "events.raw").is_file()) \
+            paths += sorted(q for q in p.iterdir() if (q / "events.raw").is_file()) \
                 if p.is_dir() and not (p / "events.raw").is_file() else [p]
-            sources += [_recording_events(q) for q in folders]
+        paths = _spread(paths, limit)
+        sources = (_recording_events(q) for q in paths)
+        share = -(-limit // max(len(paths), 1))
     else:
         from edge_ttc.events.example import looming_disc_events
 
-        sensor = profile.sensor
-        sources.append(looming_disc_events(sensor.width, sensor.height))
+        sources = iter([looming_disc_events(profile.sensor.width, profile.sensor.height)])
+        share = limit
     tensors = []
     for events in sources:
         _, x = render(events, profile)
-        busy = x.reshape(x.shape[0], -1).any(axis=1)
-        tensors.append(x[busy])
+        tensors.append(_spread(x[x.reshape(x.shape[0], -1).any(axis=1)], share))
     x = np.concatenate(tensors) if tensors else np.empty((0, *profile.filterbank.shape), np.uint8)
-    if x.shape[0] > limit:
-        x = x[np.linspace(0, x.shape[0] - 1, limit).round().astype(int)]
+    x = _spread(x, limit)
     if x.shape[0] == 0:
         raise ParityError("no non-empty readouts to check parity on")
     return x
+
+
+def _spread(items, limit: int):
+    """At most ``limit`` of ``items`` (a list or an array), evenly spaced, first and last kept."""
+    if len(items) <= limit:
+        return items
+    picks = np.linspace(0, len(items) - 1, limit).round().astype(int)
+    return items[picks] if isinstance(items, np.ndarray) else [items[i] for i in picks]
 
 
 def check_parity(net, runner, x: np.ndarray) -> ParityReport:

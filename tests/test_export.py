@@ -303,3 +303,27 @@ def test_int8_refusal_names_every_metric_past_its_bound():
     assert "median τ error grows +25.50 points" in why and "R error grows +4.00 mm" in why
     assert "theta" not in why
     assert int8_refusal({"fp32": fp32, "int8": ball}, 3, 5, 30) is None
+
+
+def test_parity_inputs_read_at_most_limit_recordings_one_at_a_time(tmp_path, monkeypatch):
+    """A large development set is sampled, never rendered whole (500 ball drops rendered at
+    once took 22 GB and the OOM killer)."""
+    import export.parity as P
+    from edge_ttc.events.example import looming_disc_events
+
+    profile = load_profile("dart")
+    for i in range(9):
+        (tmp_path / f"rec_{i}").mkdir()
+        (tmp_path / f"rec_{i}" / "events.raw").write_bytes(b"")
+    read = []
+
+    def fake(path):
+        read.append(path.name)
+        return looming_disc_events(profile.sensor.width, profile.sensor.height)
+
+    monkeypatch.setattr(P, "_recording_events", fake)
+    x = P.parity_inputs(profile, [tmp_path], limit=3)
+    assert read == ["rec_0", "rec_4", "rec_8"]
+    assert x.shape == (3, *profile.filterbank.shape) and x.reshape(3, -1).any(axis=1).all()
+    read.clear()
+    assert P.parity_inputs(profile, [tmp_path], limit=20).shape[0] <= 20 and len(read) == 9
