@@ -34,6 +34,7 @@ class ModelOverrides:
     head_channels: int = 32
     hidden: int = 64
     tau_scale_s: float = 0.05
+    tau_output: str = "linear"  # or "exp" (ModelConfig.tau_output)
     coord_channels: int = 0
     keypoints: int = 0
     # New models: stem weights |q| <= 64, which onnxruntime's fast uint8 x int8 kernel sums
@@ -120,12 +121,18 @@ PRESETS: dict[str, TrainConfig] = {
     "dart": TrainConfig(epochs=16, **_CPU, model=ModelOverrides(coord_channels=2)),
     # ~53 000 training examples (2 000 drops, every 5th 3 ms readout, one augmented copy each:
     # more drops and fewer readouts of each than 800 drops at every 2nd, at the same epoch
-    # cost); 17 epochs of ~2.6 min beside a dart training in a calm phase of this VM, 12 of
-    # 3.4-4.5 min in a slow one before the cap. τ reaches 0.35 s, hence the larger τ unit. The
-    # mean absolute relative τ error (a median's loss, like the metric) and 8 soft-argmax
-    # keypoints (RESULTS.md, profiles/models/README.md).
-    "ball": TrainConfig(epochs=17, **{**_CPU, "tau_loss": "l1_rel"},
-                        model=ModelOverrides(tau_scale_s=0.2, coord_channels=2, keypoints=8)),
+    # cost). 12 epochs, so that the cosine decay ends inside the 45 minutes in a slow phase of
+    # this VM as well (3.1-4.7 min an epoch beside another training; 48 min in all, the cap
+    # checked after epoch 11 at 44.95): 17 epochs, planned for a calm phase's 2.6 min, were cut at
+    # 11-12 with the learning rate still at a third of its start (validation τ 14.4 against 13.7
+    # %). τ reaches 0.35 s, hence the larger τ unit. The mean absolute relative τ error (a
+    # median's loss, like the metric), τ through exp (ModelOverrides.tau_output) at full weight
+    # (with 0.3 the τ term was a thirtieth of the loss, and near impact the CNN's τ error was
+    # 2-4x the looming baseline's where the ball is in view), 8 soft-argmax keypoints
+    # (RESULTS.md, profiles/models/README.md).
+    "ball": TrainConfig(epochs=12, **{**_CPU, "tau_loss": "l1_rel", "w_tau": 1.0},
+                        model=ModelOverrides(tau_scale_s=0.2, tau_output="exp", coord_channels=2,
+                                             keypoints=8)),
     # CI: a narrow network and a small batch so a few hundred examples train in seconds.
     "quick": TrainConfig(epochs=4, batch_size=32, lr=1e-3, val_fraction=0.25, workers=0,
                          max_minutes=1.5,
