@@ -128,7 +128,7 @@ PRESETS: dict[str, TrainConfig] = {
     # %). τ reaches 0.35 s, hence the larger τ unit. The mean absolute relative τ error (a
     # median's loss, like the metric), τ through exp (ModelOverrides.tau_output) at full weight
     # (with 0.3 the τ term was a thirtieth of the loss, and near impact the CNN's τ error was
-    # 2-4x the looming baseline's where the ball is in view), 8 soft-argmax keypoints
+    # 2-5x the looming baseline's where the ball is in view), 8 soft-argmax keypoints
     # (RESULTS.md, profiles/models/README.md).
     "ball": TrainConfig(epochs=12, **{**_CPU, "tau_loss": "l1_rel", "w_tau": 1.0},
                         model=ModelOverrides(tau_scale_s=0.2, tau_output="exp", coord_channels=2,
