@@ -305,7 +305,7 @@ def test_int8_refusal_names_every_metric_past_its_bound():
     assert int8_refusal({"fp32": fp32, "int8": ball}, 3, 5, 30) is None
 
 
-def test_parity_inputs_read_at_most_limit_recordings_one_at_a_time(tmp_path, monkeypatch):
+def test_parity_inputs_read_at_most_limit_recordings_spread_over_the_set(tmp_path, monkeypatch):
     """A large development set is sampled, never rendered whole (500 ball drops rendered at
     once took 22 GB and the OOM killer)."""
     import export.parity as P

@@ -379,7 +379,7 @@ def build_report(scored: list[Scored], profile, smoother_cfg) -> dict[str, Any]:
 def _in_view_block(in_view: np.ndarray, truth, cnn, base) -> dict[str, Any]:
     """The CNN's metrics over the readouts whose object overlaps the crop (``labels.in_view``),
     the baseline's beside them: the others hold only the filterbank's trace of an object that
-    has left the field (a ball landing off-axis leaves it some 10-100 ms before impact)."""
+    has left the field (a ball landing off-axis leaves it, mostly in its last 100 ms)."""
     tau, r, th = truth
 
     def on(est, m):
@@ -619,13 +619,13 @@ def format_tables(report: dict[str, Any]) -> str:
                   f"{cfg.get('likelihood_power')}, floor {cfg.get('floor')}"]
     iv = report.get("in_view_only") or {}
     if iv.get("n") and "outside" in iv:
-        ivb, out = iv["baseline"], iv["outside"]
+        ivb = iv["baseline"]
+        out_tau, out_th, out_r = (_value_or_dash(iv["outside"], k) for k in METRIC_KEYS)
         lines += ["", f"object inside the crop: {iv['n']} of {report['n_readouts']} readouts, "
                       f"CNN τ {iv['ttc_median_pct']:.2f} %, θ {iv['theta_err_deg']:.2f}°, R "
                       f"{iv['r_err_mm']:.2f} mm (baseline {ivb['ttc_median_pct']:.2f} %, "
                       f"{ivb['theta_err_deg']:.2f}°, {ivb['r_err_mm']:.2f} mm); outside it, "
-                      f"the filterbank's trace only: CNN τ {_f(out, 'ttc_median_pct')} %, θ "
-                      f"{_f(out, 'theta_err_deg')}°, R {_f(out, 'r_err_mm')} mm"]
+                      f"the filterbank's trace only: CNN τ {out_tau} %, θ {out_th}°, R {out_r} mm"]
     am = report.get("argmax")
     if am and report.get("decision") == "min_risk":
         lines += ["", f"bins read by least expected cost (`{report['decision']}`); read as the "
@@ -635,7 +635,7 @@ def format_tables(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _f(block: dict[str, Any], key: str) -> str:
+def _value_or_dash(block: dict[str, Any], key: str) -> str:
     return f"{block[key]:.2f}" if block.get("n") else "–"
 
 
