@@ -4,6 +4,7 @@ falls, the logs are well formed, the checkpoint loads with weights_only), resume
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 
 import numpy as np
@@ -24,6 +25,7 @@ from edge_ttc.train.loop import (  # noqa: E402
     is_complete,
     loss_terms,
     lr_at,
+    planned_epochs,
     side_paths,
     split_by_recording,
     train,
@@ -105,6 +107,34 @@ def test_cosine_schedule_ends_at_the_final_fraction():
     cfg = C.TrainConfig(epochs=5, lr=1e-3, lr_final_fraction=0.1)
     assert lr_at(cfg, 0) == pytest.approx(1e-3) and lr_at(cfg, 4) == pytest.approx(1e-4)
     assert lr_at(C.TrainConfig(lr=1e-4), 7) == 1e-4
+    assert lr_at(cfg, 2, planned=3) == pytest.approx(1e-4)  # a shorter plan ends the decay
+
+
+def test_a_budget_schedule_plans_the_epochs_that_fit_in_max_minutes():
+    cfg = C.TrainConfig(epochs=40, lr_schedule="budget", max_minutes=45)
+    assert planned_epochs(cfg, []) == 40  # nothing measured yet
+    two = [{"elapsed_s": 150.0}, {"elapsed_s": 310.0}]  # 155 s an epoch: 2700 s fit 17
+    assert planned_epochs(cfg, two) == 17
+    assert planned_epochs(dataclasses.replace(cfg, epochs=12), two) == 12  # never more than epochs
+    assert planned_epochs(dataclasses.replace(cfg, lr_schedule="epochs"), two) == 40
+    with pytest.raises(ConfigError, match="needs max_minutes"):
+        C.TrainConfig(lr_schedule="budget")
+    with pytest.raises(ConfigError, match="lr_schedule"):
+        C.TrainConfig(lr_schedule="linear")
+
+
+def test_a_run_trains_the_planned_epochs_and_ends_its_decay_there(tmp_path, monkeypatch):
+    # the plan as a budget of two epochs would make it (the timing itself is tested above)
+    from edge_ttc.train import loop
+
+    monkeypatch.setattr(loop, "planned_epochs", lambda cfg, history: 2)
+    cfg = C.apply_overrides(C.preset("quick"), ["epochs=4", "max_minutes=30", "lr=1e-3",
+                                                "lr_final_fraction=0.1", "lr_schedule=budget"])
+    result = train(U.dataset("dart"), tmp_path / "b.pt", None, cfg, log=_Null())
+    assert len(result.history) == 2 and result.stopped_early
+    assert [e["lr"] for e in result.history] == pytest.approx([1e-3, 1e-4])
+    log = json.loads(side_paths(tmp_path / "b.pt")["json"].read_text())
+    assert log["stopped_at_max_minutes"] and log["epochs"][1]["planned_epochs"] == 2
 
 
 def test_quick_training_end_to_end_loss_falls_and_logs_are_well_formed():

@@ -23,6 +23,7 @@ SELECT = ("score", "loss")
 SYMMETRIES = ("none", "flip_x", "d4")
 INITS = ("kaiming", "torch")
 TAU_LOSSES = ("mse", "mse_rel", "l1_rel")
+SCHEDULES = ("epochs", "budget")
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,11 @@ class TrainConfig:
     batch_size: int = 160  # global batch: with DDP each of W processes takes batch_size / W
     lr: float = 1e-4  # Adam
     lr_final_fraction: float = 1.0  # cosine decay to lr × this over the epochs; 1.0 = constant
+    # "epochs": the cosine spans `epochs`. "budget": it spans the epochs that fit in max_minutes
+    # (at most `epochs`), re-planned before each epoch from the mean epoch time so far, so the
+    # decay ends inside the budget on a fast machine and a slow one alike (a plan of fixed
+    # epochs cut by the cap leaves the rate high; one sized for a slow machine idles a fast one).
+    lr_schedule: str = "epochs"
     weight_decay: float = 0.0
     # loss = w_tau · MSE(τ / tau_unit) + w_r · CE(R) + w_theta · CE(θ). τ is measured in units of
     # the model's tau_scale_s so the three terms start at comparable sizes; "mse_rel" divides the
@@ -88,6 +94,9 @@ class TrainConfig:
             (self.tau_floor_s > 0, "tau_floor_s must be > 0"),
             (self.threads >= 0 and self.workers >= 0, "threads and workers must be >= 0"),
             (self.max_minutes >= 0, "max_minutes must be >= 0"),
+            (self.lr_schedule in SCHEDULES, f"lr_schedule must be one of {list(SCHEDULES)}"),
+            (self.lr_schedule != "budget" or self.max_minutes > 0,
+             'lr_schedule "budget" needs max_minutes > 0'),
         ]
         for ok, message in checks:
             if not ok:

@@ -128,12 +128,24 @@ def loss_terms(outputs, tau, r_bin, theta_bin, cfg: TrainConfig, tau_unit_s: flo
     return cfg.w_tau * l_tau + cfg.w_r * l_r + cfg.w_theta * l_theta, (l_tau, l_r, l_theta)
 
 
-def lr_at(cfg: TrainConfig, epoch: int) -> float:
-    """Cosine from lr (first epoch) to lr × lr_final_fraction (last epoch); constant at 1.0."""
-    if cfg.epochs <= 1 or cfg.lr_final_fraction >= 1.0:
+def lr_at(cfg: TrainConfig, epoch: int, planned: int | None = None) -> float:
+    """Cosine from lr (first epoch) to lr × lr_final_fraction (epoch ``planned`` − 1, by default
+    ``cfg.epochs`` − 1); constant at lr_final_fraction 1.0."""
+    n = cfg.epochs if planned is None else planned
+    if n <= 1 or cfg.lr_final_fraction >= 1.0:
         return cfg.lr
-    c = 0.5 * (1.0 + math.cos(math.pi * epoch / (cfg.epochs - 1)))
+    c = 0.5 * (1.0 + math.cos(math.pi * min(epoch, n - 1) / (n - 1)))
     return cfg.lr * (cfg.lr_final_fraction + (1.0 - cfg.lr_final_fraction) * c)
+
+
+def planned_epochs(cfg: TrainConfig, history: list[dict]) -> int:
+    """How many epochs the run trains: ``cfg.epochs``, or with ``lr_schedule = "budget"`` as
+    many as fit in ``max_minutes`` at the mean epoch time so far (validation and saving
+    included), at most ``cfg.epochs``. Before the first epoch nothing is known: ``cfg.epochs``."""
+    if cfg.lr_schedule != "budget" or not history:
+        return cfg.epochs
+    mean_s = float(history[-1]["elapsed_s"]) / len(history)
+    return max(1, min(cfg.epochs, int(60.0 * cfg.max_minutes // max(mean_s, 1e-9))))
 
 
 def selection_score(metrics: dict[str, float], profile_name: str) -> float:
@@ -400,16 +412,16 @@ class Trainer:
                   f"(best so far: epoch {self.best_epoch + 1})", file=self.log)
 
     # -- epochs ----------------------------------------------------------------------------
-    def _train_epoch(self, epoch: int) -> dict[str, float]:
+    def _train_epoch(self, epoch: int, planned: int) -> dict[str, float]:
         cfg, d = self.cfg, self.dist
         for g in self.opt.param_groups:
-            g["lr"] = lr_at(cfg, epoch)
+            g["lr"] = lr_at(cfg, epoch, planned)
         if hasattr(self.sampler, "set_epoch"):
             self.sampler.set_epoch(epoch)
         torch.manual_seed(cfg.seed * 100_003 + epoch)
         gen = torch.Generator().manual_seed(cfg.seed * 7_919 + epoch * 31 + d.rank)
         self.net.train()
-        bar = Progress(len(self.train_set), f"epoch {epoch + 1}/{cfg.epochs}", self.log,
+        bar = Progress(len(self.train_set), f"epoch {epoch + 1}/{planned}", self.log,
                        enabled=d.main)
         sums = torch.zeros(5, dtype=torch.float64)
         run = None
@@ -454,9 +466,17 @@ class Trainer:
                   f"{d.world} process(es) on {self.device}, batch {cfg.batch_size}",
                   file=self.log, flush=True)
         for epoch in range(self.start_epoch, cfg.epochs):
+            planned = self._planned_epochs()
+            if epoch >= planned:
+                stopped = True
+                if d.main:
+                    print(f"train: {cfg.max_minutes:g} minutes fit {planned} epochs at the mean "
+                          f"epoch time so far; stopping (the log records it)", file=self.log)
+                break
             t_epoch = time.perf_counter()
-            row: dict[str, Any] = {"epoch": epoch + 1, "lr": lr_at(cfg, epoch)}
-            row.update(self._train_epoch(epoch))
+            row: dict[str, Any] = {"epoch": epoch + 1, "lr": lr_at(cfg, epoch, planned),
+                                   "planned_epochs": planned}
+            row.update(self._train_epoch(epoch, planned))
             if d.main:
                 row.update(validate(self.model, self.val_loader, cfg, self.device,
                                     self.tau_unit_s, self.profile.smoother.decision))
@@ -486,6 +506,12 @@ class Trainer:
                                                  "completed": True,
                                                  "stopped_at_max_minutes": stopped})
         return TrainResult(self.out, self.best_epoch + 1, self.history, stopped)
+
+    def _planned_epochs(self) -> int:
+        n = torch.tensor([float(planned_epochs(self.cfg, self.history))])
+        if self.dist.world > 1:
+            torch.distributed.broadcast(n, 0)  # only the main process keeps the history
+        return int(n[0])
 
     def _time_is_up(self, t0: float) -> bool:
         flag = torch.tensor([0.0])
