@@ -301,6 +301,22 @@ def test_profile_writes_the_report_files_and_keys(dart_recording, dart_model, tm
     assert got["ALERT"] == len(sent) > 10 and got["HELLO"] >= 1
     assert rep["serial"]["receiver_counters"]["seq_lost"] == 0
     assert (tmp_path / "p" / "latency.md").read_text().startswith("# Latency")
+    steal = rep["machine"]["cpu_steal_pct"]  # None only where /proc/stat cannot be read
+    assert steal is None or 0.0 <= steal <= 100.0
+
+
+def test_cpu_steal_is_read_from_proc_stat_and_taken_over_the_run(tmp_path):
+    from edge_ttc.runtime.realtime import cpu_times, steal_pct
+
+    stat = tmp_path / "stat"
+    stat.write_text("cpu  100 0 50 800 10 0 5 35 0 0\ncpu0 50 0 25 400 5 0 2 18 0 0\n")
+    assert cpu_times(str(stat)) == (35, 1000)
+    assert steal_pct((35, 1000), (85, 1200)) == 25.0  # 50 of 200 ticks stolen
+    assert steal_pct((35, 1000), (35, 1000)) is None and steal_pct(None, (1, 2)) is None
+    for bad in ("", "intr 1 2 3\n", "cpu  1 2 x 4 5 6 7 8\n", "cpu  1 2 3\n"):
+        stat.write_text(bad)
+        assert cpu_times(str(stat)) is None, bad
+    assert cpu_times(str(tmp_path / "missing")) is None
 
 
 @pytest.mark.slow

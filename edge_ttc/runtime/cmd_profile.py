@@ -73,7 +73,7 @@ def profile_once(args, profile_spec: str, source_spec: str, rate: float, repeat:
     (the reference recordings live in a temporary folder that is gone afterwards)."""
     from edge_ttc.runtime import session as S
     from edge_ttc.runtime.infer import model_id
-    from edge_ttc.runtime.realtime import machine
+    from edge_ttc.runtime.realtime import cpu_times, machine, steal_pct
     from edge_ttc.runtime.report import build_report, write_reports
     from edge_ttc.runtime.sources import Burst, open_source
 
@@ -94,6 +94,7 @@ def profile_once(args, profile_spec: str, source_spec: str, rate: float, repeat:
     else:
         port = "" if args.serial in ("none", "") else args.serial
     m = machine()
+    ticks = cpu_times()
     try:
         if port:
             link = S.open_link(profile, port, None, model_id(runner.contract, runner.path))
@@ -101,6 +102,7 @@ def profile_once(args, profile_spec: str, source_spec: str, rate: float, repeat:
                 raise S.ReceiverError(f"the receiver on {port} never got the HELLO")
         with open(out / "alerts.jsonl", "w") as fh:
             result, _ = S.Session(profile, runner, model_path, source, link, opts).run([fh])
+        m["cpu_steal_pct"] = steal_pct(ticks, cpu_times())
     finally:
         if link is not None:
             link.flush(2.0)
@@ -137,7 +139,13 @@ def _line(r: dict, where) -> str:
     return (f"{where}: {r['profile']} {r['mode']}: {r['steps']} steps, end to end p50 "
             f"{e['p50']} p99 {e['p99']} max {e['max']} ms (budget {r['budget_ms']:g}), "
             f"misses {r['deadline_misses']} ({r['deadline_miss_pct']} %: {r['late_steps']} "
-            f"late, {r['shed_readouts']} shed), {r['events_per_s']:.0f} events/s")
+            f"late, {r['shed_readouts']} shed), {r['events_per_s']:.0f} events/s"
+            + _steal_note(r))
+
+
+def _steal_note(r: dict) -> str:
+    steal = r.get("machine", {}).get("cpu_steal_pct")
+    return "" if steal is None else f", CPU steal {steal} %"
 
 
 def reference(args: argparse.Namespace) -> int:
@@ -200,20 +208,22 @@ def _index(rows) -> str:
         "`counters.setup.threads` says what the system allowed); `normal` adds",
         "`--set latency.rt_priority=0` (normal scheduling, what an unprivileged process gets).",
         "The machine these ran on is",
-        "shared and noisy: figures vary between runs; each report records the machine and its",
-        "load average when it started.",
+        "shared and noisy: figures vary between runs; each report records the machine, its",
+        "load average when it started, and the share of CPU time the hypervisor gave to other",
+        "guests while it ran (*steal*, from /proc/stat).",
         "",
         "| case | laps | steps | e2e p50 | p95 | p99 | max (ms) | budget | misses | shed | "
-        "load |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "load | steal % |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, _variant, _rate, repeat, r in rows:
         e = r["end_to_end_ms"]
         load = r.get("machine", {}).get("load_average", ["?"])[0]
+        steal = r.get("machine", {}).get("cpu_steal_pct")
         lines.append(f"| [{name}]({name}/latency.md) | {repeat} | {r['steps']} | {e['p50']} | "
                      f"{e['p95']} | {e['p99']} | {e['max']} | {r['budget_ms']:g} | "
                      f"{r['deadline_misses']} ({r['deadline_miss_pct']} %) | "
-                     f"{r['shed_readouts']} | {load} |")
+                     f"{r['shed_readouts']} | {load} | {'–' if steal is None else steal} |")
     models = {r["profile"]: (r.get("model"), r.get("model_sha256")) for *_, r in rows}
     lines += ["", "Models (checkpoint sha256):"]
     lines += [f"- {name}: `{path}` (`{sha}`)" for name, (path, sha) in sorted(models.items())]

@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     pin_thread_env()
     from edge_ttc.runtime import session as S
     from edge_ttc.runtime.infer import model_id
-    from edge_ttc.runtime.realtime import machine
+    from edge_ttc.runtime.realtime import cpu_times, machine, steal_pct
     from edge_ttc.runtime.report import build_report, write_reports
     from edge_ttc.runtime.sources import open_source
 
@@ -110,10 +110,12 @@ def run(args: argparse.Namespace) -> int:
     if not link and not args.quiet:
         streams.append(sys.stdout)
     m = machine()
+    ticks = cpu_times()
     old_term = signal.signal(signal.SIGTERM, _interrupt)  # a service stop ends like ^C
     try:
         result, _ = S.Session(profile, runner, model_path, source, link, opts).run(streams)
     finally:
+        m["cpu_steal_pct"] = steal_pct(ticks, cpu_times())
         signal.signal(signal.SIGTERM, old_term)
         if link is not None:
             link.flush(1.0)

@@ -90,6 +90,28 @@ def loop_mode():
             gc.enable()
 
 
+def cpu_times(path: str = "/proc/stat") -> tuple[int, int] | None:
+    """(steal, total) CPU ticks of all CPUs since boot, from Linux's ``/proc/stat``; None
+    where it cannot be read. Steal is time a virtual CPU was runnable but the hypervisor ran
+    someone else: on a shared VM it, not the loop, is what makes a run's figures bad."""
+    try:
+        with open(path) as fh:
+            fields = fh.readline().split()
+        ticks = [int(v) for v in fields[1:9]]  # user nice system idle iowait irq softirq steal
+    except (OSError, ValueError):
+        return None
+    if fields[:1] != ["cpu"] or len(ticks) < 8:
+        return None
+    return ticks[7], sum(ticks)
+
+
+def steal_pct(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
+    """The share of all CPU time between two ``cpu_times`` readings that was stolen, in %."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return round(100.0 * (after[0] - before[0]) / (after[1] - before[1]), 2)
+
+
 def machine() -> dict:
     """What ran the loop: for reports (latency figures mean little without it)."""
     import platform

@@ -121,7 +121,9 @@ def markdown(r: dict, title: str = "", png: str | None = None) -> str:
     m = r.get("machine", {})
     if m:
         lines.append(f"- machine: {m.get('cpu_model', '?')}, {m.get('cpus_usable', m.get('cpus'))}"
-                     f" usable CPUs, load average at start {m.get('load_average')}")
+                     f" usable CPUs, load average at start {m.get('load_average')}"
+                     + (f", CPU time stolen by the hypervisor during the run "
+                        f"{m['cpu_steal_pct']} %" if m.get("cpu_steal_pct") is not None else ""))
     ser = r.get("serial")
     if ser:
         lines.append(f"- serial: {json.dumps(ser, default=_plain)}")
