@@ -2,7 +2,8 @@
 
 Presets (``PRESETS``): ``dart`` and ``ball`` are the default models, sized to train on a 2-core
 CPU in at most 45 minutes each (``max_minutes`` stops a slow machine there, after the epoch that
-crosses it, and the log says so); ``quick`` is the CI configuration (a smaller network, seconds
+crosses it, and the log says so; ``--set lr_schedule=budget`` plans the learning-rate decay over
+the epochs that fit in it instead); ``quick`` is the CI configuration (a smaller network, seconds
 per epoch). The profile name picks the preset unless ``--preset``/``--quick`` say otherwise.
 
 No torch here: the CLI parses and validates a configuration before anything heavy is imported.
