@@ -247,3 +247,16 @@ def test_the_in_view_split_partitions_the_readouts_and_is_tabled(report):
     assert iv["baseline"]["n"] == iv["n"] > 0
     text = E.format_tables(report)
     assert f"object inside the crop: {iv['n']} of {report['n_readouts']} readouts" in text
+
+
+def test_progress_is_rewritten_on_a_terminal_and_a_line_per_tenth_in_a_log():
+    import io
+
+    log = io.StringIO()
+    for i in range(1, 26):
+        E._progress(log, False, i, 25, f"rec{i}")
+    lines = log.getvalue().splitlines()
+    assert "\r" not in log.getvalue() and len(lines) == 13 and lines[-1] == "eval [25/25] rec25"
+    term = io.StringIO()
+    E._progress(term, True, 3, 25, "rec3")
+    assert term.getvalue() == "\reval [3/25] rec3"

@@ -544,10 +544,12 @@ def evaluate(model: str | os.PathLike | None, recordings: str | os.PathLike, pro
     timing: dict[str, float] = {}
     scored = []
     t0 = time.perf_counter()
+    tty = getattr(log, "isatty", lambda: False)()
     for i, rec in enumerate(recs):
         scored.append(score_recording(rec, prof, predict, smoother_cfg, baseline_cfg, timing))
-        print(f"\reval [{i + 1}/{len(recs)}] {rec.name}", end="", file=log, flush=True)
-    print(file=log)
+        _progress(log, tty, i + 1, len(recs), rec.name)
+    if tty:
+        print(file=log)
     fitted = None
     if fit:
         fitted = fit_smoother(scored, prof, smoother_cfg)
@@ -567,6 +569,15 @@ def evaluate(model: str | os.PathLike | None, recordings: str | os.PathLike, pro
 
         report["plots"] = write_plots(scored, report, prof, Path(plots))
     return report
+
+
+def _progress(log: TextIO, tty: bool, done: int, total: int, name: str) -> None:
+    """One line rewritten in place on a terminal; in a log file, a line per tenth of the set
+    (a carriage return per recording there made one line of thousands)."""
+    if tty:
+        print(f"\reval [{done}/{total}] {name}", end="", file=log, flush=True)
+    elif done == total or done % max(1, total // 10) == 0:
+        print(f"eval [{done}/{total}] {name}", file=log, flush=True)
 
 
 def write_report(report: dict[str, Any], path: str | os.PathLike) -> None:
