@@ -407,3 +407,11 @@ def test_policy_sends_the_bins_evaluation_reads_with_their_posterior_mass():
         assert (pol.r_bin, pol.theta_bin) == (r_bin, theta_bin)
         assert pol.r_conf == pytest.approx(p_r[r_bin]) and pol.theta_conf == pytest.approx(
             p_t[theta_bin])
+
+
+def test_the_profile_summary_flags_a_run_the_hypervisor_slowed():
+    from edge_ttc.runtime.cmd_profile import _steal_note
+
+    assert _steal_note({"machine": {"cpu_steal_pct": 27.1}}).startswith(", CPU steal 27.1 % (high")
+    assert _steal_note({"machine": {"cpu_steal_pct": 0.8}}) == ", CPU steal 0.8 %"
+    assert _steal_note({"machine": {"cpu_steal_pct": None}}) == "" == _steal_note({})

@@ -143,9 +143,16 @@ def _line(r: dict, where) -> str:
             + _steal_note(r))
 
 
+HIGH_STEAL_PCT = 5.0  # the shared VM's slow phases measured 20-35 %
+
+
 def _steal_note(r: dict) -> str:
     steal = r.get("machine", {}).get("cpu_steal_pct")
-    return "" if steal is None else f", CPU steal {steal} %"
+    if steal is None:
+        return ""
+    high = (" (high: these figures include the hypervisor's delays)"
+            if steal >= HIGH_STEAL_PCT else "")
+    return f", CPU steal {steal} %{high}"
 
 
 def reference(args: argparse.Namespace) -> int:
