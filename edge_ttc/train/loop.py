@@ -508,6 +508,8 @@ class Trainer:
         return TrainResult(self.out, self.best_epoch + 1, self.history, stopped)
 
     def _planned_epochs(self) -> int:
+        if self.cfg.lr_schedule != "budget":
+            return self.cfg.epochs  # a fixed plan: nothing to agree on between processes
         n = torch.tensor([float(planned_epochs(self.cfg, self.history))])
         if self.dist.world > 1:
             torch.distributed.broadcast(n, 0)  # only the main process keeps the history
