@@ -415,3 +415,61 @@ def test_the_profile_summary_flags_a_run_the_hypervisor_slowed():
     assert _steal_note({"machine": {"cpu_steal_pct": 27.1}}).startswith(", CPU steal 27.1 % (high")
     assert _steal_note({"machine": {"cpu_steal_pct": 0.8}}) == ", CPU steal 0.8 %"
     assert _steal_note({"machine": {"cpu_steal_pct": None}}) == "" == _steal_note({})
+
+
+def _fake_reference(monkeypatch, calls: list, run: int):
+    """``reference`` with the simulator and the profiled run replaced: each case writes a small
+    report marked with ``run``."""
+    from types import SimpleNamespace
+
+    import edge_ttc.sim as sim
+    from edge_ttc.runtime import cmd_profile
+
+    def fake_profile_once(args, obj, folder, rate, repeat, out, title="", source_name=""):
+        calls.append(out.name)
+        r = {"profile": obj, "mode": "paced", "budget_ms": 1.0, "steps": 1000, "late_steps": 0,
+             "end_to_end_ms": {"p50": 0.3, "p95": 0.4, "p99": 0.5, "max": 0.6}, "run": run,
+             "deadline_misses": 0, "deadline_miss_pct": 0.0, "shed_readouts": 0,
+             "events_per_s": 1.0, "source": {"repeat": repeat},
+             "machine": {"started_utc": f"2026-12-20T0{run}:00:00+00:00"},
+             "model": f"profiles/models/{obj}.onnx", "model_sha256": f"{obj}-{run}"}
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "latency.json").write_text(json.dumps(r))
+        return r
+
+    monkeypatch.setattr(cmd_profile, "profile_once", fake_profile_once)
+    monkeypatch.setattr(sim, "simulate", lambda *a: SimpleNamespace(meta={"duration_us": 60_000}))
+    monkeypatch.setattr(sim, "write_recording", lambda folder, res: folder)
+
+
+def test_reference_only_reruns_one_profile_and_keeps_the_other_reports(monkeypatch, tmp_path,
+                                                                       capsys):
+    from argparse import Namespace
+
+    from edge_ttc.errors import ConfigError
+    from edge_ttc.runtime.cmd_profile import reference
+
+    calls: list[str] = []
+    _fake_reference(monkeypatch, calls, run=1)
+    args = dict(out=str(tmp_path), overrides=[], realtime=False)
+    assert reference(Namespace(only=None, **args)) == 0
+    assert len(calls) == 8
+    calls.clear()
+    _fake_reference(monkeypatch, calls, run=2)
+    assert reference(Namespace(only="ball", **args)) == 0
+    assert calls == ["ball-20mev-default", "ball-20mev-normal"]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert len(summary) == 8
+    index = (tmp_path / "README.md").read_text()
+    assert "| [dart-1mev-default](dart-1mev-default/latency.md) | 2026-12-20T01:00:00 |" in index
+    assert "| [ball-20mev-normal](ball-20mev-normal/latency.md) | 2026-12-20T02:00:00 |" in index
+    assert "dart: `profiles/models/dart.onnx` (`dart-1`)" in index
+    assert "ball: `profiles/models/ball.onnx` (`ball-2`)" in index
+    (tmp_path / "dart-5mev-normal" / "latency.json").unlink()
+    with pytest.raises(ConfigError, match=r"dart-5mev-normal.*without --only"):
+        reference(Namespace(only="ball", **args))
+
+
+def test_only_needs_reference():
+    res = edge_ttc("profile", "--only", "ball")
+    assert res.returncode != 0 and "--only goes with --reference" in res.stderr

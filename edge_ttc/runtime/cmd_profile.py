@@ -49,6 +49,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="regenerate the reference reports (profiles/reports/, or --out): "
                              "simulated dart at 1, 5, 20 Mev/s and ball at 20 Mev/s, paced "
                              "(--model may contain {profile}, e.g. models/{profile}.onnx)")
+    parser.add_argument("--only", choices=sorted({c[0] for c in REFERENCE_CASES}),
+                        help="with --reference: rerun only this profile's cases (after its "
+                             "model changed); the index keeps the other cases' reports as "
+                             "they are in the folder")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -57,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
     pin_thread_env()
     from edge_ttc.errors import ConfigError
 
+    if args.only and not args.reference:
+        raise ConfigError("--only goes with --reference")
     if args.reference:
         return reference(args)
     if not args.source or not args.out:
@@ -113,7 +119,8 @@ def profile_once(args, profile_spec: str, source_spec: str, rate: float, repeat:
     if receiver is not None:
         serial.update(receiver.summary())
     command = "edge-ttc " + " ".join(sys.argv[1:]) if not args.reference else (
-        f"edge-ttc profile --reference  # case: {profile.name} at {rate:g} Mev/s")
+        "edge-ttc profile --reference" + (f" --only {args.only}" if args.only else "")
+        + f"  # case: {profile.name} at {rate:g} Mev/s")
     described = source.describe()
     if source_name:
         described["path"] = source_name
@@ -165,19 +172,25 @@ def reference(args: argparse.Namespace) -> int:
 
     out = Path(args.out) if args.out else Path(load_profile("dart").source).parent / "reports"
     args.realtime = True
+    todo = [c for c in REFERENCE_CASES if args.only in (None, c[0])]
+    kept = {name: _kept_report(out, name) for name in _case_names(set(REFERENCE_CASES) - set(todo))}
     rows = []
     with tempfile.TemporaryDirectory(prefix="edge-ttc-ref-") as tmp:
         recs = {}
-        for obj in sorted({c[0] for c in REFERENCE_CASES}):
+        for obj in sorted({c[0] for c in todo}):
             res = simulate(with_noise(SimConfig(object=obj), "default"), REFERENCE_SEED, 0)
             recs[obj] = (write_recording(Path(tmp) / obj, res), res.meta)
         for variant, extra in REFERENCE_VARIANTS:
             for obj, rate in REFERENCE_CASES:
+                name = f"{obj}-{rate:g}mev-{variant}"
+                if name in kept:
+                    r = kept[name]
+                    rows.append((name, variant, rate, r["source"].get("repeat", 1), r))
+                    continue
                 folder, meta = recs[obj]
                 period = load_profile(obj).filterbank.readout_period_us
                 steps = math.ceil(meta["duration_us"] / period)
                 repeat = max(1, math.ceil(MIN_STEPS / steps))
-                name = f"{obj}-{rate:g}mev-{variant}"
                 a = copy.copy(args)
                 a.overrides = [*args.overrides, *extra]
                 r = profile_once(a, obj, str(folder), rate, repeat, out / name,
@@ -198,6 +211,25 @@ def reference(args: argparse.Namespace) -> int:
     return 0
 
 
+def _case_names(cases) -> list[str]:
+    return [f"{obj}-{rate:g}mev-{variant}" for variant, _ in REFERENCE_VARIANTS
+            for obj, rate in cases]
+
+
+def _kept_report(out: Path, name: str) -> dict:
+    """A case ``--only`` does not rerun: its report as the folder holds it."""
+    from edge_ttc.errors import ConfigError
+
+    path = out / name / "latency.json"
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no report to keep for case {name}; run --reference without "
+                          "--only first") from None
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{path}: not a readable latency report ({exc})") from None
+
+
 def _index(rows) -> str:
     lines = [
         "# Reference latency reports",
@@ -210,6 +242,9 @@ def _index(rows) -> str:
         "edge-ttc profile --reference",
         "```",
         "",
+        "(`--only dart` or `--only ball` reruns one profile's cases, after its model changed;",
+        "the other rows stay as they were, and *started* says when each case ran.)",
+        "",
         "Each case runs twice: `default` uses the profile as shipped (its loop threads under",
         "SCHED_FIFO 50 when the process may: root or CAP_SYS_NICE; each report's",
         "`counters.setup.threads` says what the system allowed); `normal` adds",
@@ -219,15 +254,17 @@ def _index(rows) -> str:
         "load average when it started, and the share of CPU time the hypervisor gave to other",
         "guests while it ran (*steal*, from /proc/stat).",
         "",
-        "| case | laps | steps | e2e p50 | p95 | p99 | max (ms) | budget | misses | shed | "
-        "load | steal % |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| case | started (UTC) | laps | steps | e2e p50 | p95 | p99 | max (ms) | budget | misses "
+        "| shed | load | steal % |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, _variant, _rate, repeat, r in rows:
         e = r["end_to_end_ms"]
         load = r.get("machine", {}).get("load_average", ["?"])[0]
         steal = r.get("machine", {}).get("cpu_steal_pct")
-        lines.append(f"| [{name}]({name}/latency.md) | {repeat} | {r['steps']} | {e['p50']} | "
+        started = r.get("machine", {}).get("started_utc", "–").replace("+00:00", "")
+        lines.append(f"| [{name}]({name}/latency.md) | {started} | {repeat} | {r['steps']} | "
+                     f"{e['p50']} | "
                      f"{e['p95']} | {e['p99']} | {e['max']} | {r['budget_ms']:g} | "
                      f"{r['deadline_misses']} ({r['deadline_miss_pct']} %) | "
                      f"{r['shed_readouts']} | {load} | {'–' if steal is None else steal} |")

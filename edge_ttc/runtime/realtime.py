@@ -115,8 +115,10 @@ def steal_pct(before: tuple[int, int] | None, after: tuple[int, int] | None) -> 
 def machine() -> dict:
     """What ran the loop: for reports (latency figures mean little without it)."""
     import platform
+    from datetime import UTC, datetime
 
-    info = {"hostname": platform.node(), "platform": platform.platform(),
+    info = {"started_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+            "hostname": platform.node(), "platform": platform.platform(),
             "python": platform.python_version(), "cpus": os.cpu_count()}
     with contextlib.suppress(OSError):
         info["cpus_usable"] = len(os.sched_getaffinity(0))

@@ -122,6 +122,7 @@ def markdown(r: dict, title: str = "", png: str | None = None) -> str:
     if m:
         lines.append(f"- machine: {m.get('cpu_model', '?')}, {m.get('cpus_usable', m.get('cpus'))}"
                      f" usable CPUs, load average at start {m.get('load_average')}"
+                     + (f", started {m['started_utc']}" if m.get("started_utc") else "")
                      + (f", CPU time stolen by the hypervisor during the run "
                         f"{m['cpu_steal_pct']} %" if m.get("cpu_steal_pct") is not None else ""))
     ser = r.get("serial")
