@@ -131,16 +131,18 @@ PRESETS: dict[str, TrainConfig] = {
     "dart": TrainConfig(epochs=16, **_CPU, model=ModelOverrides(coord_channels=2)),
     # ~53 000 training examples (2 000 drops, every 5th 3 ms readout, one augmented copy each:
     # more drops and fewer readouts of each than 800 drops at every 2nd, at the same epoch
-    # cost). 12 epochs, so that the cosine decay ends inside the 45 minutes in a slow phase of
-    # this VM as well (3.1-4.7 min an epoch beside another training; 48 min in all, the cap
-    # checked after epoch 11 at 44.95): 17 epochs, planned for a calm phase's 2.6 min, were cut at
-    # 11-12 with the learning rate still at a third of its start (validation τ 14.4 against 13.7
-    # %). τ reaches 0.35 s, hence the larger τ unit. The mean absolute relative τ error (a
-    # median's loss, like the metric), τ through exp (ModelOverrides.tau_output) at full weight
-    # (with 0.3 the τ term was a thirtieth of the loss, and near impact the CNN's τ error was
-    # 2-5x the looming baseline's where the ball is in view), 8 soft-argmax keypoints
-    # (RESULTS.md, profiles/models/README.md).
-    "ball": TrainConfig(epochs=12, **{**_CPU, "tau_loss": "l1_rel", "w_tau": 1.0},
+    # cost). The cosine decay is planned over the epochs that fit in the 45 minutes
+    # (lr_schedule "budget", at most 60), re-planned from the mean epoch time: this VM's epoch
+    # took 2.0-4.0 min alone and 3.1-4.7 min beside another training, and a fixed 17-epoch plan
+    # was cut at 11-12 with the learning rate at a third of its start (validation τ 14.4
+    # against 13.7 %). The bundled model: 16 epochs in 43 min, alone, two threads. τ reaches
+    # 0.35 s, hence the larger τ unit. The mean absolute relative τ error (a median's loss,
+    # like the metric), τ through exp (ModelOverrides.tau_output) at full weight (with 0.3 the
+    # τ term was a thirtieth of the loss, and near impact the CNN's τ error was 2-5x the
+    # looming baseline's where the ball is in view), 8 soft-argmax keypoints (RESULTS.md,
+    # profiles/models/README.md).
+    "ball": TrainConfig(epochs=60, **{**_CPU, "tau_loss": "l1_rel", "w_tau": 1.0,
+                                      "lr_schedule": "budget"},
                         model=ModelOverrides(tau_scale_s=0.2, tau_output="exp", coord_channels=2,
                                              keypoints=8)),
     # CI: a narrow network and a small batch so a few hundred examples train in seconds.
