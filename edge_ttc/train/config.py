@@ -125,10 +125,12 @@ _CPU = {"lr": 1e-3, "lr_final_fraction": 0.05, "symmetry": "d4", "tau_loss": "ms
 
 PRESETS: dict[str, TrainConfig] = {
     # On the profiles' 20×112×112 readouts. ~52 000 training examples (2 000 shots, every 2nd
-    # readout, one augmented copy each): 16 epochs of ~2.5 min with one torch thread while the
-    # ball preset trains beside it. (The previous model, on 1 000 shots: 20 epochs of 1.9 min
-    # before training steps got 2x faster; on the paper's 20×240×240: 8 epochs of 5.5 min.)
-    "dart": TrainConfig(epochs=16, **_CPU, model=ModelOverrides(coord_channels=2)),
+    # readout, one augmented copy each). The decay is planned over the epochs that fit in the
+    # 45 minutes, like the ball's: the bundled model, alone with two threads, 20 epochs of
+    # 99-175 s (43.5 min); the previous one, a fixed 16 epochs of ~2.5 min with one thread
+    # beside a ball training. (On the paper's 20×240×240: 8 epochs of 5.5 min.)
+    "dart": TrainConfig(epochs=60, **{**_CPU, "lr_schedule": "budget"},
+                        model=ModelOverrides(coord_channels=2)),
     # ~53 000 training examples (2 000 drops, every 5th 3 ms readout, one augmented copy each:
     # more drops and fewer readouts of each than 800 drops at every 2nd, at the same epoch
     # cost). The cosine decay is planned over the epochs that fit in the 45 minutes
