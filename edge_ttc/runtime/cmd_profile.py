@@ -182,7 +182,7 @@ def reference(args: argparse.Namespace) -> int:
             recs[obj] = (write_recording(Path(tmp) / obj, res), res.meta)
         for variant, extra in REFERENCE_VARIANTS:
             for obj, rate in REFERENCE_CASES:
-                name = f"{obj}-{rate:g}mev-{variant}"
+                name = _case_name(obj, rate, variant)
                 if name in kept:
                     r = kept[name]
                     rows.append((name, variant, rate, r["source"].get("repeat", 1), r))
@@ -211,8 +211,12 @@ def reference(args: argparse.Namespace) -> int:
     return 0
 
 
+def _case_name(obj: str, rate: float, variant: str) -> str:
+    return f"{obj}-{rate:g}mev-{variant}"
+
+
 def _case_names(cases) -> list[str]:
-    return [f"{obj}-{rate:g}mev-{variant}" for variant, _ in REFERENCE_VARIANTS
+    return [_case_name(obj, rate, variant) for variant, _ in REFERENCE_VARIANTS
             for obj, rate in cases]
 
 
