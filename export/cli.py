@@ -25,6 +25,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="recordings (folders or event files) whose readouts are used for "
                              "the parity check (default: a built-in recording)")
     parser.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads")
+    parser.add_argument("--ensemble", choices=("none", "flip_x", "d2", "d4"),
+                        help="average the model over this group of mirrors and rotations of "
+                             "the readout (d4: all 8 of the square, E times the inference "
+                             "work; default: the checkpoint's model.ensemble)")
     parser.add_argument("--json", action="store_true", help="also print the report as JSON")
     q = parser.add_argument_group("int8")
     q.add_argument("--int8", action="store_true",
@@ -42,7 +46,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     q.add_argument("--force", action="store_true", help="write the int8 model even so")
 
 
-def provenance(ckpt, opset: int, threads: int) -> dict:
+def provenance(ckpt, net, opset: int, threads: int) -> dict:
     import onnx
     import onnxruntime
     import torch
@@ -52,7 +56,7 @@ def provenance(ckpt, opset: int, threads: int) -> dict:
     return {
         "checkpoint_sha256": ckpt.sha256,
         "dataset_hash": ckpt.meta.get("dataset_hash"),
-        "model_config": ckpt.config.to_dict(),
+        "model_config": net.config.to_dict(),
         "exporter": {"edge_ttc": __version__, "torch": torch.__version__,
                      "onnx": onnx.__version__, "mode": "torch.onnx legacy + integer stem"},
         "opset": opset,
@@ -73,6 +77,16 @@ def check_input_shape(config, profile, where: str) -> None:
             f"{list(fb.crop)}); the checkpoint is inconsistent")
 
 
+def ensembled(net, mode: str | None, profile):
+    """``net`` with its inference averaged over ``mode`` (None: as the checkpoint says), after
+    checking that the profile's crop has that symmetry."""
+    from edge_ttc.train.symmetry import check_profile
+
+    mode = mode or net.config.ensemble
+    check_profile(profile, mode)
+    return net if mode == net.config.ensemble else net.with_ensemble(mode)
+
+
 def export(args: argparse.Namespace) -> dict:
     import onnx
 
@@ -85,22 +99,23 @@ def export(args: argparse.Namespace) -> dict:
     ckpt = load_checkpoint(args.checkpoint)
     profile = profile_from_dict(ckpt.profile, where=args.checkpoint)
     check_input_shape(ckpt.config, profile, args.checkpoint)
+    net = ensembled(ckpt.model, getattr(args, "ensemble", None), profile)
     out = Path(args.out) if args.out else Path(args.checkpoint).with_suffix(".onnx")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)  # -o new/dir/model.onnx makes the folder
     except OSError as exc:
         raise ConfigError(f"{out}: cannot create its folder: {exc.strerror or exc}") from None
     batch_out = out.with_name(out.stem + ".batch.onnx")
-    meta = provenance(ckpt, args.opset, args.threads)
+    meta = provenance(ckpt, net, args.opset, args.threads)
     x = parity_inputs(profile, args.check)
     report: dict = {"checkpoint": args.checkpoint, "profile": profile.name}
     for path, batch in ((out, 1), (batch_out, "N")):
         tmp = path.with_name(path.name + ".part")
-        model = build_onnx(ckpt.model, profile, args.layout, batch, args.opset, meta)
+        model = build_onnx(net, profile, args.layout, batch, args.opset, meta)
         onnx.save(model, tmp)
         try:
             runner = ModelRunner(tmp, profile, threads=args.threads)
-            parity = check_parity(ckpt.model, runner, x)
+            parity = check_parity(net, runner, x)
             if not parity.ok():
                 raise ParityError(f"{path}: onnxruntime disagrees with torch: {parity.to_dict()}")
             os.replace(tmp, path)

@@ -27,27 +27,56 @@ from onnx import TensorProto, helper, numpy_helper
 from edge_ttc import __version__
 from edge_ttc.runtime.contract import CONTRACT_KEY, OUTPUT_NAMES, make_contract
 from edge_ttc.train.model import U8S8_EXACT_QMAX, TTCNet
+from edge_ttc.train.symmetry import ELEMENTS, inverse_transform, theta_map, transform
 
 DEFAULT_OPSET = 17
 STEM_ZERO_POINT = 128
 
 
 class _Body(torch.nn.Module):
-    """The traced part: pooled stem pre-activation -> (τ, p(R), p(θ))."""
+    """The traced part: pooled stem pre-activation -> (τ, p(R), p(θ)).
+
+    With a symmetry ensemble (``ModelConfig.ensemble``, E elements) the stem has E times the
+    channels, block k computed with the kernel of element k undone (``stem_kernels``), so that
+    transforming block k gives exactly the pooled stem of the transformed readout: the eight
+    copies cost one wider integer product, not eight, and the body runs them as one batch."""
 
     def __init__(self, net: TTCNet):
         super().__init__()
         self.net = net
+        self.elements = ELEMENTS[net.config.ensemble]
+        n_theta = net.config.n_theta
+        self.register_buffer("back", torch.tensor([theta_map(e, n_theta) for e in self.elements]))
 
     def forward(self, s: torch.Tensor):
-        tau, r, theta = self.net.after_pool(s)
-        return tau, torch.softmax(r, dim=1), torch.softmax(theta, dim=1)
+        n_el = len(self.elements)
+        if n_el == 1:
+            tau, r, theta = self.net.after_pool(s)
+            return tau, torch.softmax(r, dim=1), torch.softmax(theta, dim=1)
+        blocks = torch.chunk(s, n_el, dim=1)
+        tau, r, theta = self.net.after_pool(
+            torch.cat([transform(b, e) for b, e in zip(blocks, self.elements, strict=True)],
+                      dim=0))
+        p_r = torch.softmax(r, dim=1).reshape(n_el, -1, r.shape[1])
+        p_theta = torch.softmax(theta, dim=1).reshape(n_el, -1, theta.shape[1])
+        p_theta = torch.stack([p_theta[k][:, self.back[k]] for k in range(n_el)])
+        return tau.reshape(n_el, -1).mean(0), p_r.mean(0), p_theta.mean(0)
+
+
+def stem_kernels(net: TTCNet) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(integer kernels, multipliers, biases) of the exported stem: one block per ensemble
+    element. A 4×4 stride-4 patch convolution commutes with the square's symmetries on whole
+    patches, conv(T x, w) = T conv(x, T⁻¹ w), so block k carries T_k⁻¹ of the kernel."""
+    q, mult, bias = net.stem.quantised()
+    elements = ELEMENTS[net.config.ensemble]
+    kernels = torch.cat([inverse_transform(q, e) for e in elements])
+    return kernels, mult.repeat(len(elements)), bias.repeat(len(elements))
 
 
 def _trace_body(net: TTCNet, batch: int | str, opset: int) -> onnx.ModelProto:
     c = net.config
     side = c.input_size // 8
-    dummy = torch.zeros(1, c.stem_channels, side, side)
+    dummy = torch.zeros(1, c.stem_channels * len(ELEMENTS[c.ensemble]), side, side)
     dynamic = None
     if not isinstance(batch, int):
         dynamic = {"s": {0: batch}, **{name: {0: batch} for name in OUTPUT_NAMES}}
@@ -75,10 +104,11 @@ def _pairwise_max(src: str, shape: str, dst: str, opset: int) -> list:
 def _stem_nodes(net: TTCNet, layout: str, opset: int) -> tuple[list, list]:
     c = net.config
     side = c.input_size // 4
-    q, mult, bias = net.stem.quantised()
+    q, mult, bias = stem_kernels(net)
+    c0 = q.shape[0]  # the stem's channels, times the ensemble's elements
     # Patch rows are in (dy, c, dx) order (filterbank.quantise.chw_to_patch4): permute the
     # [O, C, dy, dx] weight to match, giving a (16·C, C0) matrix.
-    w = q.permute(0, 2, 1, 3).reshape(c.stem_channels, -1).T.contiguous().numpy()
+    w = q.permute(0, 2, 1, 3).reshape(c0, -1).T.contiguous().numpy()
     inits = [
         *_stem_weights(w, c.stem_qmax),
         # stated, not left empty: ORT's symbolic shape inference (int8 export) needs it
@@ -90,9 +120,9 @@ def _stem_nodes(net: TTCNet, layout: str, opset: int) -> tuple[list, list]:
         numpy_helper.from_array(np.array([-1, side * side, 16 * c.in_channels], np.int64),
                                 "stem_rows"),
         # 2×2 max-pool as two pairwise maxima of halves: rows (dy) then columns (dx)
-        numpy_helper.from_array(np.array([-1, 2, side * c.stem_channels], np.int64), "pool_rows"),
-        numpy_helper.from_array(np.array([-1, 2, c.stem_channels], np.int64), "pool_cols"),
-        numpy_helper.from_array(np.array([-1, side // 2, side // 2, c.stem_channels], np.int64),
+        numpy_helper.from_array(np.array([-1, 2, side * c0], np.int64), "pool_rows"),
+        numpy_helper.from_array(np.array([-1, 2, c0], np.int64), "pool_cols"),
+        numpy_helper.from_array(np.array([-1, side // 2, side // 2, c0], np.int64),
                                 "pool_grid"),
     ]
     nodes = []

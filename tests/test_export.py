@@ -103,6 +103,38 @@ def test_an_exponential_tau_network_exports_with_parity():
     assert "Exp" in {n.op_type for n in model.graph.node}
 
 
+@pytest.mark.parametrize("mode", ["flip_x", "d4"])
+def test_a_symmetry_ensemble_exports_with_parity(mode):
+    """The ensemble's stem kernels (T⁻¹ of the kernel per element, one wider integer product)
+    and the transformed blocks give what torch gets by transforming the readout itself."""
+    import dataclasses
+
+    from export.onnx_export import build_onnx
+
+    torch.manual_seed(8)
+    net = TTCNet(dataclasses.replace(SMALL, keypoints=2, ensemble=mode)).eval()
+    with torch.no_grad():
+        net.stem.bias.uniform_(-0.5, 0.5)
+    model = build_onnx(net, load_profile("dart"))
+    _assert_onnx_matches_torch(model, net, np.random.default_rng(9), 3)
+    n_el = {"flip_x": 2, "d4": 8}[mode]
+    w = next(i for i in model.graph.initializer if i.name == "stem_w")
+    assert list(w.dims) == [16 * 20, n_el * SMALL.stem_channels]
+
+
+def test_export_sets_the_ensemble_and_records_it(exported, tmp_path):
+    _, ckpt, _ = exported
+    out = tmp_path / "ens.onnx"
+    res = subprocess.run([sys.executable, "-m", "edge_ttc.cli", "export", str(ckpt), "-o",
+                          str(out), "--ensemble", "flip_x"], capture_output=True, text=True,
+                         timeout=600)
+    assert res.returncode == 0, res.stderr
+    assert "argmax agreement 100%" in res.stdout
+    runner = ModelRunner(out, load_profile("dart"))
+    assert runner.contract["model_config"]["ensemble"] == "flip_x"
+    assert load_checkpoint(ckpt).config.ensemble == "none"  # the checkpoint is left as it was
+
+
 @pytest.mark.parametrize("qmax, w_type", [(127, "uint8"), (64, "int8")])
 def test_stem_sums_are_exact_at_their_extremes(qmax, w_type):
     """Full-scale weights on full-scale inputs: ORT's uint8 x int8 kernel saturates each pair

@@ -117,3 +117,36 @@ def test_exponential_tau_is_the_linear_heads_value_exponentiated():
     assert bool((t_exp > 0).all()) and torch.equal(r_lin, r_exp)
     with pytest.raises(ConfigError, match="tau_output"):
         ModelConfig(tau_output="log")
+
+
+def test_ensemble_predict_is_the_mean_of_the_transformed_readouts():
+    """ModelConfig.ensemble: each element's transformed readout, θ mapped back, averaged."""
+    import dataclasses
+
+    from edge_ttc.train.symmetry import ELEMENTS, theta_map, transform
+
+    torch.manual_seed(3)
+    cfg = ModelConfig(input_size=112, stem_channels=8, widths=(8, 8, 16, 16, 16),
+                      head_channels=8, hidden=16)
+    net = TTCNet(cfg).eval()
+    ens = net.with_ensemble("d4").eval()
+    assert ens.config == dataclasses.replace(cfg, ensemble="d4") and net.config.ensemble == "none"
+    x = (torch.rand(3, 20, 112, 112) * 80).to(torch.uint8)
+    tau, p_r, p_theta = ens.predict(x)
+    parts = []
+    for e in ELEMENTS["d4"]:
+        t, r, th = net.predict(transform(x, e))
+        parts.append((t, r, th[:, theta_map(e)]))
+    for k, got in enumerate((tau, p_r, p_theta)):
+        want = torch.stack([p[k] for p in parts]).mean(0)
+        torch.testing.assert_close(got, want)
+    torch.testing.assert_close(p_theta.sum(1), torch.ones(3))
+    # a readout symmetric under the half turn gives θ probabilities symmetric under it
+    xs = torch.maximum(x, transform(x, (False, True, True)))
+    _, _, pt = net.with_ensemble("d2").eval().predict(xs)
+    torch.testing.assert_close(pt, pt[:, [(j + 6) % 12 for j in range(12)]])
+
+
+def test_unknown_ensemble_is_refused():
+    with pytest.raises(ConfigError, match="ensemble must be one of"):
+        ModelConfig(ensemble="c8")

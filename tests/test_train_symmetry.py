@@ -102,3 +102,18 @@ def test_symmetry_needs_a_centred_square_crop():
     with pytest.raises(ConfigError, match="centred"):
         check_profile(off, "d4")
     check_profile(off, "none")
+
+
+@pytest.mark.parametrize("element", ELEMENTS["d4"])
+def test_inverse_transform_undoes_transform(element):
+    from edge_ttc.train.symmetry import inverse_transform
+
+    x = torch.arange(2 * 3 * 4 * 4).reshape(2, 3, 4, 4)
+    assert torch.equal(inverse_transform(transform(x, element), element), x)
+    assert torch.equal(transform(inverse_transform(x, element), element), x)
+
+
+def test_d2_is_the_mirrors_and_the_half_turn():
+    assert set(ELEMENTS["d2"]) == {(False, False, False), (False, True, False),
+                                   (False, False, True), (False, True, True)}
+    assert theta_map((False, True, True)) == [(j + 6) % 12 for j in range(12)]  # 180°

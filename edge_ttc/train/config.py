@@ -42,6 +42,7 @@ class ModelOverrides:
     # New models: stem weights |q| <= 64, which onnxruntime's fast uint8 x int8 kernel sums
     # exactly on every x86 CPU (ModelConfig.stem_qmax; the dart model ran 0.68 -> 0.60 ms).
     stem_qmax: int = 64
+    ensemble: str = "none"  # inference averaged over a symmetry group (ModelConfig.ensemble)
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,12 @@ runtime's 1 ms budget on a 2-core CPU:
   the max-pools and the stride-2 convolution drop, and channels that follow different
   filterbank time constants place the object now and some milliseconds ago: its motion.
 
+- an optional **symmetry ensemble** at inference (``ensemble``): the readout mirrored and
+  rotated by each element of a group the physics respects (``train/symmetry.py``; the ball's
+  crop and gravity along the optical axis give all eight of the square's), each copy run
+  through the network, θ mapped back, and the eight answers averaged: test-time augmentation
+  with the augmentation the network was trained with. Training and validation see one pass.
+
 ``ModelConfig`` is stored in every checkpoint, so export and evaluation rebuild the model from
 the checkpoint alone.
 """
@@ -43,6 +49,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from edge_ttc.errors import ConfigError
+from edge_ttc.train.symmetry import ELEMENTS, theta_map, transform
 
 STEM_KERNEL = 4
 INT8_MAX = 127
@@ -76,6 +83,9 @@ class ModelConfig:
     # Largest stem weight magnitude. 127 (int8, what checkpoints without the key were trained
     # with) or <= U8S8_EXACT_QMAX, which the fast integer kernel sums exactly (see above).
     stem_qmax: int = INT8_MAX
+    # Inference averaged over this group of symmetries (train.symmetry.ELEMENTS: "none",
+    # "flip_x", "d2", "d4"); no parameters, so it can be set on a trained checkpoint at export.
+    ensemble: str = "none"
 
     def __post_init__(self) -> None:
         if self.input_size % (STEM_KERNEL * 4):
@@ -90,6 +100,8 @@ class ModelConfig:
         if self.tau_output not in TAU_OUTPUTS:
             raise ConfigError(f"tau_output must be one of {list(TAU_OUTPUTS)}, "
                               f"got {self.tau_output!r}")
+        if self.ensemble not in ELEMENTS:
+            raise ConfigError(f"ensemble must be one of {list(ELEMENTS)}, got {self.ensemble!r}")
         if not 1 <= self.stem_qmax <= INT8_MAX:
             raise ConfigError(f"stem_qmax must be 1..{INT8_MAX}, got {self.stem_qmax}")
 
@@ -247,9 +259,25 @@ class TTCNet(nn.Module):
 
     @torch.no_grad()
     def predict(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(τ, p(R), p(θ)) with the softmaxes applied, as the exported model returns them."""
-        tau, r, theta = self(x)
-        return tau, torch.softmax(r, dim=1), torch.softmax(theta, dim=1)
+        """(τ, p(R), p(θ)) with the softmaxes applied, as the exported model returns them:
+        with ``ensemble``, the means over the group's transforms of the input (θ bins mapped
+        back to the untransformed image)."""
+        taus, prs, pts = [], [], []
+        for element in ELEMENTS[self.config.ensemble]:
+            tau, r, theta = self(transform(x, element))
+            back = torch.tensor(theta_map(element, self.config.n_theta))
+            taus.append(tau)
+            prs.append(torch.softmax(r, dim=1))
+            pts.append(torch.softmax(theta, dim=1)[:, back])
+        if len(taus) == 1:
+            return taus[0], prs[0], pts[0]
+        return (torch.stack(taus).mean(0), torch.stack(prs).mean(0), torch.stack(pts).mean(0))
+
+    def with_ensemble(self, mode: str) -> TTCNet:
+        """The same weights with inference averaged over ``mode`` (a new module)."""
+        net = TTCNet(dataclasses.replace(self.config, ensemble=mode))
+        net.load_state_dict(self.state_dict())
+        return net.train(self.training)
 
 
 def count_macs(config: ModelConfig) -> int:

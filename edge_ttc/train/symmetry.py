@@ -23,6 +23,8 @@ from edge_ttc.errors import ConfigError
 # (transpose, mirror u, mirror v) per group element; "flip_x" keeps only identity and mirror u.
 ELEMENTS = {
     "d4": [(t, fu, fv) for t in (False, True) for fu in (False, True) for fv in (False, True)],
+    # the mirrors and the half turn: the group of a centred crop that need not be square
+    "d2": [(False, fu, fv) for fu in (False, True) for fv in (False, True)],
     "flip_x": [(False, False, False), (False, True, False)],
     "none": [(False, False, False)],
 }
@@ -67,6 +69,14 @@ def transform(x: torch.Tensor, element: tuple[bool, bool, bool]) -> torch.Tensor
         x = x.transpose(-2, -1)
     dims = [d for d, on in ((-1, mirror_u), (-2, mirror_v)) if on]
     return x.flip(dims) if dims else x
+
+
+def inverse_transform(x: torch.Tensor, element: tuple[bool, bool, bool]) -> torch.Tensor:
+    """The inverse of ``transform``: the mirrors, then the transpose (each is its own inverse)."""
+    transpose, mirror_u, mirror_v = element
+    dims = [d for d, on in ((-1, mirror_u), (-2, mirror_v)) if on]
+    x = x.flip(dims) if dims else x
+    return x.transpose(-2, -1) if transpose else x
 
 
 class Symmetry:
