@@ -258,3 +258,35 @@ def test_torch_dataset_and_sampler(data):
 
     val = list(ShardBatchSampler(ds, 16, shuffle=False, seed=0))
     assert np.concatenate(val).tolist() == list(range(len(ds)))
+
+
+def test_kept_shards_give_the_same_bytes_within_their_budget(data):
+    """ShardDataset(keep_gb=...): decompressed shards kept sparse rebuild every example byte
+    for byte, and no shard is kept past the budget."""
+    pytest.importorskip("torch")
+    from edge_ttc.train.data import ShardDataset, SparseShard
+
+    plain = ShardDataset(data, "train")
+    kept = ShardDataset(data, "train", keep_gb=1.0)
+    for _ in range(2):  # the second pass reads the kept shards
+        for i in range(len(plain)):
+            assert np.array_equal(kept[i][0].numpy(), plain[i][0].numpy())
+    assert len(kept._kept) == len(kept.paths) and 0 < kept.kept_bytes <= kept.keep_bytes
+
+    one = SparseShard(plain.reader.load_shard(plain.paths[0], ["x"])["x"]).nbytes
+    tight = ShardDataset(data, "train", keep_gb=1.5 * one / 1e9)
+    for i in range(len(tight)):
+        assert np.array_equal(tight[i][0].numpy(), plain[i][0].numpy())
+    assert len(tight._kept) == 1 and tight.kept_bytes <= tight.keep_bytes
+    assert ShardDataset(data, "train")._kept == {}  # off by default
+
+
+def test_a_sparse_shard_keeps_zeros_and_the_last_byte():
+    from edge_ttc.train.data import SparseShard
+
+    x = np.zeros((3, 2, 4, 4), np.uint8)
+    x[0, 0, 0, 0], x[2, 1, 3, 3], x[1] = 7, 255, 1
+    s = SparseShard(x)
+    for j in range(3):
+        assert np.array_equal(s.example(j), x[j])
+    assert s.nbytes < x.nbytes * 5

@@ -78,6 +78,10 @@ class TrainConfig:
     init: str = "kaiming"
     threads: int = 0  # torch intra-op threads per process; 0 = cores / processes
     workers: int = 1  # DataLoader worker processes that decompress shards ahead of the step
+    # GB of decompressed shards each process keeps, sparse, for the next epochs (train.data;
+    # the training examples' share to the loader, the rest to validation); 0 = decompress
+    # every epoch
+    keep_gb: float = 0.0
     max_minutes: float = 0.0  # stop after the epoch that crosses this wall time; 0 = no limit
     model: ModelOverrides = field(default_factory=ModelOverrides)
 
@@ -95,6 +99,7 @@ class TrainConfig:
             (self.tau_loss in TAU_LOSSES, f"tau_loss must be one of {list(TAU_LOSSES)}"),
             (self.tau_floor_s > 0, "tau_floor_s must be > 0"),
             (self.threads >= 0 and self.workers >= 0, "threads and workers must be >= 0"),
+            (self.keep_gb >= 0, "keep_gb must be >= 0"),
             (self.max_minutes >= 0, "max_minutes must be >= 0"),
             (self.lr_schedule in SCHEDULES, f"lr_schedule must be one of {list(SCHEDULES)}"),
             (self.lr_schedule != "budget" or self.max_minutes > 0,
@@ -120,9 +125,12 @@ class TrainConfig:
 # count eightfold (exact for the ball; bends the dart's 8 mm drop sideways). Batch 64, not the
 # paper's 160: a CPU epoch is minutes long, and 160 left a few hundred optimizer steps in the
 # budget (per example a batch-32 step measured within 20 % of a batch-160 one). Coordinate maps
-# (ModelConfig.coord_channels) let the heads place a far dart inside a cell.
+# (ModelConfig.coord_channels) let the heads place a far dart inside a cell. Decompressed
+# shards are kept (sparse, up to 8 GB) for the later epochs: a batch of 64 ball readouts took
+# 12-14 ms to rebuild against 58-74 ms to decompress (the first epoch pays ~2x to build them).
 _CPU = {"lr": 1e-3, "lr_final_fraction": 0.05, "symmetry": "d4", "tau_loss": "mse_rel",
-        "tau_floor_s": 0.01, "w_tau": 0.3, "max_minutes": 45.0, "batch_size": 64}
+        "tau_floor_s": 0.01, "w_tau": 0.3, "max_minutes": 45.0, "batch_size": 64,
+        "keep_gb": 8.0}
 
 PRESETS: dict[str, TrainConfig] = {
     # On the profiles' 20×112×112 readouts. ~52 000 training examples (2 000 shots, every 2nd

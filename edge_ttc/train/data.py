@@ -16,6 +16,12 @@ default) never thrashes: memory stays at about 2 · open_shards · shard_example
 (8 · 128 · 1.15 MB ≈ 1.2 GB for the dart defaults) whatever the dataset's size. With DataLoader
 workers each worker holds its own cache.
 
+Decompressing a shard costs about as much CPU as the training step that uses it, every epoch,
+on the same two cores. So a shard, once decompressed, is also kept in sparse form (the flat
+positions and values of its non-zero bytes: a readout is mostly zeros, 1-10 % set) while the
+kept ones fit in ``keep_gb``; later epochs rebuild its examples from that, several times faster
+and byte-identical. Beyond the budget, shards go through the LRU cache as before.
+
 Under DDP every rank gets its own shards (round robin over the shuffled order) and the same
 number of batches (a rank with fewer examples repeats some of its own).
 """
@@ -40,7 +46,7 @@ class ShardDataset(torch.utils.data.Dataset):
     each kept example."""
 
     def __init__(self, data: str | os.PathLike, split: str, sources: Iterable[str] | None = None,
-                 cache_shards: int = 8):
+                 cache_shards: int = 8, keep_gb: float = 0.0):
         self.reader = open_dataset(data)
         self.split = split
         self.paths = self.reader.shards(split)
@@ -67,13 +73,17 @@ class ShardDataset(torch.utils.data.Dataset):
         self.theta_bin = cat["theta_bin"].astype(np.int64)[keep]
         self.cache_shards = max(int(cache_shards), 1)
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
+        self.keep_bytes = int(max(float(keep_gb), 0.0) * 1e9)
+        self.kept_bytes = 0
+        self._kept: dict[int, SparseShard] = {}
 
     def __len__(self) -> int:
         return int(self.shard_of.size)
 
     def __getitem__(self, i: int):
         k, j = int(self.shard_of[i]), int(self.row_of[i])
-        x = torch.from_numpy(self._x(k)[j].copy())
+        kept = self._kept.get(k)
+        x = torch.from_numpy(kept.example(j) if kept is not None else self._x(k)[j].copy())
         return (x, torch.tensor(self.tau_s[i]), torch.tensor(self.r_bin[i]),
                 torch.tensor(self.theta_bin[i]))
 
@@ -83,6 +93,11 @@ class ShardDataset(torch.utils.data.Dataset):
             return self._cache[k]
         x = self.reader.load_shard(self.paths[k], ["x"])["x"]
         self._cache[k] = x
+        if self.kept_bytes < self.keep_bytes:
+            kept = SparseShard(x)
+            if self.kept_bytes + kept.nbytes <= self.keep_bytes:
+                self._kept[k] = kept
+                self.kept_bytes += kept.nbytes
         while len(self._cache) > self.cache_shards:
             self._cache.popitem(last=False)
         return x
@@ -91,6 +106,29 @@ class ShardDataset(torch.utils.data.Dataset):
     def open_shards(self) -> int:
         """Shards whose tensors are in memory now."""
         return len(self._cache)
+
+
+class SparseShard:
+    """One shard's (N, C, H, W) uint8 tensors as the positions and values of their non-zero
+    bytes; ``example(j)`` rebuilds example j exactly."""
+
+    def __init__(self, x: np.ndarray):
+        self.shape, self.dtype = x.shape[1:], x.dtype
+        self.size = int(np.prod(self.shape))
+        flat = np.ascontiguousarray(x).reshape(-1)
+        if flat.size >= 2**32:
+            raise ValueError(f"a shard of {flat.size} bytes is too large to keep sparse")
+        pos = np.flatnonzero(flat)
+        self.val = flat[pos]
+        self.start = np.searchsorted(pos, np.arange(x.shape[0] + 1) * self.size)
+        self.pos = pos.astype(np.uint32)  # the shard's flat position: < 2**32, checked above
+        self.nbytes = self.pos.nbytes + self.val.nbytes + self.start.nbytes
+
+    def example(self, j: int) -> np.ndarray:
+        out = np.zeros(self.size, self.dtype)
+        a, b = self.start[j], self.start[j + 1]
+        out[self.pos[a:b] - np.uint32(j * self.size)] = self.val[a:b]
+        return out.reshape(self.shape)
 
 
 class ShardBatchSampler(torch.utils.data.Sampler):

@@ -41,7 +41,7 @@ from edge_ttc.train.symmetry import Symmetry, check_profile
 # Validation metrics that make up the "score" selection criterion.
 SCORE_KEYS = ("ttc_median_pct", "theta_err_deg", "r_err_mm")
 # Training config fields a resumed run may change (they do not change what is learned).
-RESUMABLE_CHANGES = ("epochs", "max_minutes", "workers", "threads")
+RESUMABLE_CHANGES = ("epochs", "max_minutes", "workers", "threads", "keep_gb")
 
 
 class TrainError(EdgeTTCError):
@@ -351,8 +351,11 @@ class Trainer:
         everything = ShardDataset(self.data, "train")
         self.train_sources, self.val_sources = split_by_recording(
             everything.sources, cfg.val_fraction, cfg.seed)
-        self.train_set = ShardDataset(self.data, "train", sources=self.train_sources)
-        self.val_set = ShardDataset(self.data, "train", sources=self.val_sources)
+        share = len(self.train_sources) / max(len(self.train_sources) + len(self.val_sources), 1)
+        self.train_set = ShardDataset(self.data, "train", sources=self.train_sources,
+                                      keep_gb=cfg.keep_gb * share)
+        self.val_set = ShardDataset(self.data, "train", sources=self.val_sources,
+                                    keep_gb=cfg.keep_gb * (1 - share))
         if len(self.train_set) == 0:
             raise TrainError(f"{self.data}: no training examples")
         per_rank = cfg.batch_size // d.world
