@@ -16,6 +16,7 @@ import train_util as U  # noqa: E402
 
 from edge_ttc.cli import main as cli  # noqa: E402
 from edge_ttc.errors import ConfigError  # noqa: E402
+from edge_ttc.profiles import load_profile  # noqa: E402
 from edge_ttc.train import config as C  # noqa: E402
 from edge_ttc.train.checkpoint import load_checkpoint  # noqa: E402
 from edge_ttc.train.loop import (  # noqa: E402
@@ -25,6 +26,7 @@ from edge_ttc.train.loop import (  # noqa: E402
     is_complete,
     loss_terms,
     lr_at,
+    model_config,
     planned_epochs,
     side_paths,
     split_by_recording,
@@ -48,6 +50,12 @@ def test_presets_and_typed_overrides():
             C.apply_overrides(C.preset("dart"), [bad])
     with pytest.raises(ConfigError, match="no training preset"):
         C.preset("huge")
+    # the ball's inference ensemble travels from the preset into the model it builds
+    assert C.preset("ball").model.ensemble == "d2" and C.preset("dart").model.ensemble == "none"
+    assert model_config(C.preset("ball"), load_profile("ball")).ensemble == "d2"
+    with pytest.raises(ConfigError, match="ensemble"):
+        model_config(C.apply_overrides(C.preset("ball"), ["model.ensemble=c8"]),
+                     load_profile("ball"))
 
 
 def test_split_is_by_whole_recording_and_seeded():

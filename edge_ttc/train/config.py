@@ -151,11 +151,15 @@ PRESETS: dict[str, TrainConfig] = {
     # like the metric), τ through exp (ModelOverrides.tau_output) at full weight (with 0.3 the
     # τ term was a thirtieth of the loss, and near impact the CNN's τ error was 2-5x the
     # looming baseline's where the ball is in view), 8 soft-argmax keypoints (RESULTS.md,
-    # profiles/models/README.md).
+    # profiles/models/README.md). At inference the mean over the mirrors and the half turn
+    # (ensemble "d2"; trained on all eight, "d4"): on 250 development drops median τ error
+    # 13.60 -> 12.70 %, θ 11.84 -> 11.06°, R 15.07 -> 14.60 mm, for 0.30 -> 0.56 ms of
+    # inference; all eight ("d4") 12.63 / 10.97 / 14.42 for 1.0 ms, too much of the ball's
+    # 3 ms step on this VM (paced p99 2.3-3.4 ms).
     "ball": TrainConfig(epochs=60, **{**_CPU, "tau_loss": "l1_rel", "w_tau": 1.0,
                                       "lr_schedule": "budget"},
                         model=ModelOverrides(tau_scale_s=0.2, tau_output="exp", coord_channels=2,
-                                             keypoints=8)),
+                                             keypoints=8, ensemble="d2")),
     # CI: a narrow network and a small batch so a few hundred examples train in seconds.
     "quick": TrainConfig(epochs=4, batch_size=32, lr=1e-3, val_fraction=0.25, workers=0,
                          max_minutes=1.5,
