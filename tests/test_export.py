@@ -122,13 +122,18 @@ def test_a_symmetry_ensemble_exports_with_parity(mode):
     assert list(w.dims) == [16 * 20, n_el * SMALL.stem_channels]
 
 
+def _export_cli(ckpt, out, *args: str):
+    """`edge-ttc export CKPT -o OUT ARGS` in a fresh interpreter; it must succeed."""
+    res = subprocess.run([sys.executable, "-m", "edge_ttc.cli", "export", str(ckpt), "-o",
+                          str(out), *args], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    return res
+
+
 def test_export_sets_the_ensemble_and_records_it(exported, tmp_path):
     _, ckpt, _ = exported
     out = tmp_path / "ens.onnx"
-    res = subprocess.run([sys.executable, "-m", "edge_ttc.cli", "export", str(ckpt), "-o",
-                          str(out), "--ensemble", "flip_x"], capture_output=True, text=True,
-                         timeout=600)
-    assert res.returncode == 0, res.stderr
+    res = _export_cli(ckpt, out, "--ensemble", "flip_x")
     assert "argmax agreement 100%" in res.stdout
     runner = ModelRunner(out, load_profile("dart"))
     assert runner.contract["model_config"]["ensemble"] == "flip_x"
@@ -296,10 +301,7 @@ def test_a_network_sized_for_another_readout_is_a_clear_error(tmp_path, capsys):
 def test_int8_model_is_written_and_honours_the_contract(exported, tmp_path):
     _, ckpt, _ = exported
     out = tmp_path / "m.onnx"
-    res = subprocess.run([sys.executable, "-m", "edge_ttc.cli", "export", str(ckpt), "-o",
-                          str(out), "--int8", "--json"], capture_output=True, text=True,
-                         timeout=600)
-    assert res.returncode == 0, res.stderr
+    res = _export_cli(ckpt, out, "--int8", "--json")
     report = json.loads(res.stdout[res.stdout.index("{"):])
     q = report["int8"]
     assert q["path"] == str(tmp_path / "m.int8.onnx")
