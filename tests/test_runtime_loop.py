@@ -7,6 +7,7 @@ import math
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -303,6 +304,11 @@ def test_profile_writes_the_report_files_and_keys(dart_recording, dart_model, tm
     assert (tmp_path / "p" / "latency.md").read_text().startswith("# Latency")
     steal = rep["machine"]["cpu_steal_pct"]  # None only where /proc/stat cannot be read
     assert steal is None or 0.0 <= steal <= 100.0
+    # which export ran, not just which checkpoint: the file's own hash and its ensemble
+    import hashlib
+
+    assert rep["model_file_sha256"] == hashlib.sha256(Path(dart_model).read_bytes()).hexdigest()
+    assert rep["model_ensemble"] == "none"
 
 
 def test_cpu_steal_is_read_from_proc_stat_and_taken_over_the_run(tmp_path):
@@ -433,6 +439,8 @@ def _fake_reference(monkeypatch, calls: list, run: int):
              "events_per_s": 1.0, "source": {"repeat": repeat},
              "machine": {"started_utc": f"2026-12-20T0{run}:00:00+00:00"},
              "model": f"profiles/models/{obj}.onnx", "model_sha256": f"{obj}-{run}"}
+        if run == 2:  # reports since the file's hash and the ensemble are recorded
+            r.update(model_file_sha256=f"file-{run}", model_ensemble="d2")
         out.mkdir(parents=True, exist_ok=True)
         (out / "latency.json").write_text(json.dumps(r))
         return r
@@ -464,7 +472,7 @@ def test_reference_only_reruns_one_profile_and_keeps_the_other_reports(monkeypat
     assert "| [dart-1mev-default](dart-1mev-default/latency.md) | 2026-12-20T01:00:00 |" in index
     assert "| [ball-20mev-normal](ball-20mev-normal/latency.md) | 2026-12-20T02:00:00 |" in index
     assert "dart: `profiles/models/dart.onnx` (`dart-1`)" in index
-    assert "ball: `profiles/models/ball.onnx` (`ball-2`)" in index
+    assert "ball: `profiles/models/ball.onnx` (`ball-2`, file `file-2`, ensemble `d2`)" in index
     (tmp_path / "dart-5mev-normal" / "latency.json").unlink()
     with pytest.raises(ConfigError, match=r"dart-5mev-normal.*without --only"):
         reference(Namespace(only="ball", **args))

@@ -124,11 +124,26 @@ def profile_once(args, profile_spec: str, source_spec: str, rate: float, repeat:
     described = source.describe()
     if source_name:
         described["path"] = source_name
+    # The checkpoint's hash alone does not say which export ran: one checkpoint can be
+    # exported with or without a symmetry ensemble, at very different costs.
     report = build_report(result, profile=profile.name, model=_shown(model_path),
                           model_sha256=runner.contract.get("checkpoint_sha256"),
+                          model_file_sha256=_file_sha256(model_path),
+                          model_ensemble=runner.contract.get("model_config", {}).get(
+                              "ensemble", "none"),
                           source=described, machine=m, command=command, serial=serial)
     write_reports(out, report, result.rows, title=title or f"{profile.name}: {source_spec}")
     return report
+
+
+def _file_sha256(path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def _shown(path) -> str:
@@ -272,7 +287,10 @@ def _index(rows) -> str:
                      f"{e['p95']} | {e['p99']} | {e['max']} | {r['budget_ms']:g} | "
                      f"{r['deadline_misses']} ({r['deadline_miss_pct']} %) | "
                      f"{r['shed_readouts']} | {load} | {'–' if steal is None else steal} |")
-    models = {r["profile"]: (r.get("model"), r.get("model_sha256")) for *_, r in rows}
-    lines += ["", "Models (checkpoint sha256):"]
-    lines += [f"- {name}: `{path}` (`{sha}`)" for name, (path, sha) in sorted(models.items())]
+    models = {r["profile"]: r for *_, r in rows}
+    lines += ["", "Models (checkpoint sha256; the file's, and its ensemble, where recorded):"]
+    for name, r in sorted(models.items()):
+        extra = "".join(f", {label} `{r[key]}`" for key, label in (
+            ("model_file_sha256", "file"), ("model_ensemble", "ensemble")) if key in r)
+        lines.append(f"- {name}: `{r.get('model')}` (`{r.get('model_sha256')}`{extra})")
     return "\n".join(lines) + "\n"

@@ -105,7 +105,9 @@ def markdown(r: dict, title: str = "", png: str | None = None) -> str:
         lines += ["```", r["command"], "```", ""]
     src = r.get("source", {})
     lines += [
-        f"- profile **{r.get('profile')}**, model `{r.get('model', '?')}`, "
+        f"- profile **{r.get('profile')}**, model `{r.get('model', '?')}`"
+        + (f" (ensemble {r['model_ensemble']})" if r.get("model_ensemble", "none") != "none"
+           else "") + ", "
         f"mode **{r.get('mode')}** (workers {r.get('workers')}, early readout "
         f"{r.get('early_readout_us')} µs), source `{src.get('path', src.get('name', '?'))}`"
         + (f" + {src['background_mev_s']:g} Mev/s background" if src.get("background_mev_s")
