@@ -175,6 +175,25 @@ def test_onnx_scores_equal_the_checkpoints_to_three_significant_digits(report, t
             f"{report['smoothed'].get(key, 0):.3g}")
 
 
+def test_a_checkpoints_ensemble_at_eval_equals_the_one_exported(report, tmp_path, capsys):
+    """`eval --ensemble` on a checkpoint scores what `export --ensemble` builds into the graph;
+    an exported model cannot be given another one."""
+    pytest.importorskip("onnx", reason="export needs onnx")
+    ckpt, recs = U.quick_model("dart"), U.heldout_recordings("dart")
+    onnx_path = tmp_path / "flip.onnx"
+    assert cli(["export", str(ckpt), "-o", str(onnx_path), "--ensemble", "flip_x"]) == 0
+    torch_rep = E.evaluate(ckpt, recs, "dart", log=_Null(), ensemble="flip_x")
+    onnx_rep = E.evaluate(onnx_path, recs, "dart", log=_Null())
+    assert torch_rep["model_ensemble"] == onnx_rep["model_ensemble"] == "flip_x"
+    assert report["model_ensemble"] == "none"
+    for key in ("ttc_median_pct", "theta_err_deg", "r_err_mm"):
+        assert float(f"{torch_rep[key]:.3g}") == float(f"{onnx_rep[key]:.3g}"), key
+    assert cli(["eval", "--model", str(onnx_path), "--recordings", str(recs), "--ensemble",
+                "d4", "--report", str(tmp_path / "x.json")]) == 2
+    err = capsys.readouterr().err
+    assert "fixed at export" in err and "Traceback" not in err
+
+
 def test_cli_writes_report_and_plots(tmp_path, capsys):
     out, figs = tmp_path / "eval.json", tmp_path / "figs"
     assert cli(["eval", "--model", str(U.quick_model("dart")), "--recordings",

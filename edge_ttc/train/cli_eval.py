@@ -26,6 +26,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="grid-search the smoother's forgetting and likelihood power on "
                              "these recordings and report with the best (development "
                              "recordings only: never fit on the test set)")
+    parser.add_argument("--ensemble", choices=("none", "flip_x", "d2", "d4"),
+                        help="a checkpoint's inference averaged over this symmetry group, as "
+                             "`edge-ttc export --ensemble` builds it into the graph (default: "
+                             "the checkpoint's model.ensemble; an ONNX model has its own)")
     parser.add_argument("--quiet", action="store_true", help="do not print the tables")
 
 
@@ -39,7 +43,7 @@ def run(args) -> int:
         raise ConfigError(f"--batch must be >= 1, got {args.batch}")
     report = evaluate(args.model, args.recordings, args.profile, plots=args.plots,
                       batch=args.batch, smoother_overrides=args.smoother,
-                      fit=args.fit_smoother)
+                      fit=args.fit_smoother, ensemble=args.ensemble)
     write_report(report, args.report)
     if not args.quiet:
         print(format_tables(report))

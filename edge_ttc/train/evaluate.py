@@ -52,16 +52,23 @@ class TorchPredictor:
 
     kind = "torch"
 
-    def __init__(self, path: str | os.PathLike, batch: int = 64, threads: int = 0):
+    def __init__(self, path: str | os.PathLike, batch: int = 64, threads: int = 0,
+                 ensemble: str | None = None):
         import torch
 
         from edge_ttc.profiles import profile_from_dict
         from edge_ttc.train.checkpoint import load_checkpoint
+        from edge_ttc.train.symmetry import check_profile
 
         if threads:
             torch.set_num_threads(threads)
         self.ckpt = load_checkpoint(path)
         self.profile = profile_from_dict(self.ckpt.profile, where=str(path))
+        self.net = self.ckpt.model
+        if ensemble and ensemble != self.net.config.ensemble:
+            check_profile(self.profile, ensemble)
+            self.net = self.net.with_ensemble(ensemble).eval()
+        self.ensemble = self.net.config.ensemble
         self.path, self.sha256, self.batch = str(path), self.ckpt.sha256, batch
         self.dataset_hash = self.ckpt.meta.get("dataset_hash")
 
@@ -71,7 +78,7 @@ class TorchPredictor:
         outs = []
         for s in range(0, len(x), self.batch):
             xb = torch.from_numpy(np.ascontiguousarray(x[s:s + self.batch]))
-            outs.append([o.numpy() for o in self.ckpt.model.predict(xb)])
+            outs.append([o.numpy() for o in self.net.predict(xb)])
         return tuple(np.concatenate([o[i] for o in outs]) for i in range(3))  # type: ignore
 
 
@@ -92,6 +99,7 @@ class OnnxPredictor:
         self.profile = profile
         self.path, self.sha256, self.batch = str(p), file_sha256(p), batch
         self.dataset_hash = self.runner.contract.get("dataset_hash")
+        self.ensemble = self.runner.contract.get("model_config", {}).get("ensemble", "none")
         self.step = batch if self.runner.batch_dynamic else 1
 
     def __call__(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -133,8 +141,20 @@ def bundled_model(profile) -> Path:
                     f"{[str(b) for b in bases]}); pass --model")
 
 
-def open_model(model: str | os.PathLike | None, profile_arg, batch: int = 64):
-    """(predictor, profile): the model, and the profile it is checked against."""
+def open_model(model: str | os.PathLike | None, profile_arg, batch: int = 64,
+               ensemble: str | None = None):
+    """(predictor, profile): the model, and the profile it is checked against. ``ensemble``
+    sets a checkpoint's inference ensemble (ModelConfig.ensemble); an exported model has its
+    own in its graph, so there it may only restate it."""
+    predict, profile = _open_model(model, profile_arg, batch, ensemble)
+    if ensemble and predict.ensemble != ensemble:
+        raise EvalError(f"{predict.path}: the exported graph averages over "
+                        f"{predict.ensemble!r}, not {ensemble!r}; an ONNX model's ensemble is "
+                        f"fixed at export (edge-ttc export CKPT --ensemble {ensemble})")
+    return predict, profile
+
+
+def _open_model(model, profile_arg, batch: int, ensemble: str | None):
     from edge_ttc.profiles import load_profile
 
     if model is None:
@@ -147,7 +167,7 @@ def open_model(model: str | os.PathLike | None, profile_arg, batch: int = 64):
     if path.suffix == ".onnx":
         profile = load_profile(profile_arg) if profile_arg else contract_profile(path)
         return OnnxPredictor(path, profile, batch), profile
-    pred = TorchPredictor(path, batch)
+    pred = TorchPredictor(path, batch, ensemble=ensemble)
     if profile_arg is None:
         return pred, pred.profile
     profile = load_profile(profile_arg)
@@ -532,12 +552,12 @@ def evaluate(model: str | os.PathLike | None, recordings: str | os.PathLike, pro
              plots: str | os.PathLike | None = None, batch: int = 64,
              baseline_cfg: B.BaselineConfig | None = None, log: TextIO | None = None,
              smoother_cfg=None, smoother_overrides: list[str] | None = None,
-             fit: bool = False) -> dict[str, Any]:
+             fit: bool = False, ensemble: str | None = None) -> dict[str, Any]:
     """Score ``model`` (a checkpoint, an .onnx file, or None for the profile's bundled model) on
     every recording under ``recordings``; return the report (and write plots). The smoother is
     the profile's ``[smoother]`` unless overridden; ``fit`` searches it (development data)."""
     log = log or sys.stderr
-    predict, prof = open_model(model, profile, batch)
+    predict, prof = open_model(model, profile, batch, ensemble)
     smoother_cfg = with_smoother_overrides(smoother_cfg or prof.smoother,
                                            smoother_overrides or [])
     recs = list_recordings(recordings)
@@ -560,6 +580,7 @@ def evaluate(model: str | os.PathLike | None, recordings: str | os.PathLike, pro
         report["smoother_fit"] = fitted
     report.update({
         "model": str(predict.path), "model_kind": predict.kind, "model_sha256": predict.sha256,
+        "model_ensemble": predict.ensemble,
         "training_dataset_hash": predict.dataset_hash, "recordings": str(recordings),
         "timing_s": {**{k: round(v, 3) for k, v in timing.items()},
                      "total_s": round(time.perf_counter() - t0, 3)},
