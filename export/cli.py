@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from edge_ttc.errors import ConfigError
+from edge_ttc.train.config import ENSEMBLES
 
 HELP = "export a checkpoint to ONNX with its contract, check parity against torch"
 
@@ -25,7 +26,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="recordings (folders or event files) whose readouts are used for "
                              "the parity check (default: a built-in recording)")
     parser.add_argument("--threads", type=int, default=1, help="onnxruntime intra-op threads")
-    parser.add_argument("--ensemble", choices=("none", "flip_x", "d2", "d4"),
+    parser.add_argument("--ensemble", choices=ENSEMBLES,
                         help="average the model over this group of mirrors and rotations of "
                              "the readout (d4: all 8 of the square, E times the inference "
                              "work; default: the checkpoint's model.ensemble)")

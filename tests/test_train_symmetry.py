@@ -117,3 +117,9 @@ def test_d2_is_the_mirrors_and_the_half_turn():
     assert set(ELEMENTS["d2"]) == {(False, False, False), (False, True, False),
                                    (False, False, True), (False, True, True)}
     assert theta_map((False, True, True)) == [(j + 6) % 12 for j in range(12)]  # 180°
+
+
+def test_the_command_lines_name_every_ensemble():
+    from edge_ttc.train.config import ENSEMBLES
+
+    assert set(ENSEMBLES) == set(ELEMENTS)

@@ -16,6 +16,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from edge_ttc.hashing import file_sha256
 from edge_ttc.runtime.cmd_run import add_common, loop_options
 
 HELP = "benchmark the real-time loop on a recording: per-stage and end-to-end latency reports"
@@ -128,22 +129,12 @@ def profile_once(args, profile_spec: str, source_spec: str, rate: float, repeat:
     # exported with or without a symmetry ensemble, at very different costs.
     report = build_report(result, profile=profile.name, model=_shown(model_path),
                           model_sha256=runner.contract.get("checkpoint_sha256"),
-                          model_file_sha256=_file_sha256(model_path),
+                          model_file_sha256=file_sha256(model_path),
                           model_ensemble=runner.contract.get("model_config", {}).get(
                               "ensemble", "none"),
                           source=described, machine=m, command=command, serial=serial)
     write_reports(out, report, result.rows, title=title or f"{profile.name}: {source_spec}")
     return report
-
-
-def _file_sha256(path) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _shown(path) -> str:

@@ -7,7 +7,6 @@ so export and evaluation rebuild the model from the checkpoint alone.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 from dataclasses import dataclass, field
@@ -17,6 +16,7 @@ from typing import Any
 import torch
 
 from edge_ttc.errors import EdgeTTCError
+from edge_ttc.hashing import file_sha256
 from edge_ttc.train.model import ModelConfig, TTCNet
 
 FORMAT = "edge-ttc-checkpoint/1"
@@ -35,14 +35,6 @@ class Checkpoint:
     path: str = ""
     sha256: str = ""
     raw: dict[str, Any] = field(default_factory=dict)  # optimizer state etc., for --resume
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def save_checkpoint(

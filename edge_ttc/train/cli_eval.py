@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import argparse
 
+from edge_ttc.train.config import ENSEMBLES
+
 HELP = "score a model (checkpoint or ONNX) on recordings: paper metrics, smoother, baseline"
 
 
@@ -26,7 +28,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="grid-search the smoother's forgetting and likelihood power on "
                              "these recordings and report with the best (development "
                              "recordings only: never fit on the test set)")
-    parser.add_argument("--ensemble", choices=("none", "flip_x", "d2", "d4"),
+    parser.add_argument("--ensemble", choices=ENSEMBLES,
                         help="a checkpoint's inference averaged over this symmetry group, as "
                              "`edge-ttc export --ensemble` builds it into the graph (default: "
                              "the checkpoint's model.ensemble; an ONNX model has its own)")

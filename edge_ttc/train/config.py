@@ -22,6 +22,9 @@ from edge_ttc.typed import build, parse_override, plain
 
 SELECT = ("score", "loss")
 SYMMETRIES = ("none", "flip_x", "d4")
+# Inference ensembles (ModelConfig.ensemble; the groups of train.symmetry.ELEMENTS), named here
+# without torch for the command lines.
+ENSEMBLES = ("none", "flip_x", "d2", "d4")
 INITS = ("kaiming", "torch")
 TAU_LOSSES = ("mse", "mse_rel", "l1_rel")
 SCHEDULES = ("epochs", "budget")

@@ -32,7 +32,7 @@ runtime's 1 ms budget on a 2-core CPU:
 - an optional **symmetry ensemble** at inference (``ensemble``): the readout mirrored and
   rotated by each element of a group the physics respects (``train/symmetry.py``; the ball's
   crop and gravity along the optical axis give all eight of the square's), each copy run
-  through the network, θ mapped back, and the eight answers averaged: test-time augmentation
+  through the network, θ mapped back, and the answers averaged: test-time augmentation
   with the augmentation the network was trained with. Training and validation see one pass.
 
 ``ModelConfig`` is stored in every checkpoint, so export and evaluation rebuild the model from
