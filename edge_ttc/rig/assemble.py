@@ -26,7 +26,8 @@ import numpy as np
 
 from edge_ttc import __version__
 from edge_ttc.bins import R_EDGES_M, THETA_EDGES_DEG, polar, r_bin, theta_bin
-from edge_ttc.rig.calib import Calibration, file_sha256
+from edge_ttc.hashing import file_sha256
+from edge_ttc.rig.calib import Calibration
 from edge_ttc.rig.errors import MocapError, RigError, RigWarning
 from edge_ttc.rig.mocap import MocapData, Track, loess, marker_track, polyfit_extrapolate
 from edge_ttc.rig.sync import ClockSync

@@ -15,7 +15,6 @@ at LED (0, 0), X along a row of ``cols`` LEDs, Y down the ``rows``, Z into the b
 
 from __future__ import annotations
 
-import hashlib
 import itertools
 import json
 import math
@@ -546,11 +545,3 @@ def _extrinsics_sigma(views: list[View], board: Board, K, dist, est: Rigid,
             "per_view_spread_rotation_deg": spread_r, "views": len(per_view),
             "note": "1-sigma of the joint solve (pose with intrinsics); per-view spreads are of "
                     "the board-only per-view estimates (with its focal/depth trade-off)"}
-
-
-def file_sha256(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
