@@ -78,16 +78,6 @@ def check_input_shape(config, profile, where: str) -> None:
             f"{list(fb.crop)}); the checkpoint is inconsistent")
 
 
-def ensembled(net, mode: str | None, profile):
-    """``net`` with its inference averaged over ``mode`` (None: as the checkpoint says), after
-    checking that the profile's crop has that symmetry."""
-    from edge_ttc.train.symmetry import check_profile
-
-    mode = mode or net.config.ensemble
-    check_profile(profile, mode)
-    return net if mode == net.config.ensemble else net.with_ensemble(mode)
-
-
 def export(args: argparse.Namespace) -> dict:
     import onnx
 
@@ -100,7 +90,7 @@ def export(args: argparse.Namespace) -> dict:
     ckpt = load_checkpoint(args.checkpoint)
     profile = profile_from_dict(ckpt.profile, where=args.checkpoint)
     check_input_shape(ckpt.config, profile, args.checkpoint)
-    net = ensembled(ckpt.model, getattr(args, "ensemble", None), profile)
+    net = ckpt.model.ensembled(args.ensemble, profile)
     out = Path(args.out) if args.out else Path(args.checkpoint).with_suffix(".onnx")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)  # -o new/dir/model.onnx makes the folder

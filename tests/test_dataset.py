@@ -289,4 +289,4 @@ def test_a_sparse_shard_keeps_zeros_and_the_last_byte():
     s = SparseShard(x)
     for j in range(3):
         assert np.array_equal(s.example(j), x[j])
-    assert s.nbytes < x.nbytes * 5
+    assert s.nbytes == 5 * np.count_nonzero(x) + s.start.nbytes  # uint32 place + uint8 value

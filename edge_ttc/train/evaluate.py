@@ -58,16 +58,12 @@ class TorchPredictor:
 
         from edge_ttc.profiles import profile_from_dict
         from edge_ttc.train.checkpoint import load_checkpoint
-        from edge_ttc.train.symmetry import check_profile
 
         if threads:
             torch.set_num_threads(threads)
         self.ckpt = load_checkpoint(path)
         self.profile = profile_from_dict(self.ckpt.profile, where=str(path))
-        self.net = self.ckpt.model
-        if ensemble and ensemble != self.net.config.ensemble:
-            check_profile(self.profile, ensemble)
-            self.net = self.net.with_ensemble(ensemble).eval()
+        self.net = self.ckpt.model.ensembled(ensemble, self.profile)
         self.ensemble = self.net.config.ensemble
         self.path, self.sha256, self.batch = str(path), self.ckpt.sha256, batch
         self.dataset_hash = self.ckpt.meta.get("dataset_hash")

@@ -49,7 +49,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from edge_ttc.errors import ConfigError
-from edge_ttc.train.symmetry import ELEMENTS, theta_map, transform
+from edge_ttc.train.symmetry import ELEMENTS, check_profile, theta_map, transform
 
 STEM_KERNEL = 4
 INT8_MAX = 127
@@ -278,6 +278,13 @@ class TTCNet(nn.Module):
         net = TTCNet(dataclasses.replace(self.config, ensemble=mode))
         net.load_state_dict(self.state_dict())
         return net.train(self.training)
+
+    def ensembled(self, mode: str | None, profile) -> TTCNet:
+        """This network with inference averaged over ``mode`` (None: as its config says), after
+        checking that ``profile``'s crop has that symmetry."""
+        mode = mode or self.config.ensemble
+        check_profile(profile, mode)
+        return self if mode == self.config.ensemble else self.with_ensemble(mode)
 
 
 def count_macs(config: ModelConfig) -> int:
