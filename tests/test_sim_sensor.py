@@ -241,6 +241,7 @@ def _kernel(levels_refl, t_steps, *, c_on=0.25, c_off=0.25, refractory=0.0, cuto
     dnext = np.full((4, 4), -np.inf)
     con, coff = np.full((4, 4), c_on), np.full((4, 4), c_off)
     illum_map = np.full((4, 4), illum)
+    extras = pixel.no_extras(2, *bg.shape)  # holds pixel state too: one for every call
     # one kernel call per step, as the object's reflectance changes step to step
     for i in range(1, k):
         g = geom[i - 1:i + 1].copy()
@@ -253,7 +254,7 @@ def _kernel(levels_refl, t_steps, *, c_on=0.25, c_off=0.25, refractory=0.0, cuto
             np.array(t_steps[i - 1:i + 1], float), g, b, np.array([False, True]),
             np.array([0.0, 1e9]), m.dx, m.dy, m.dz, m.px_per_rad, bg, illum_map,
             refl, refl, 0.0, lf, lref, tblock, dnext, con, coff, cutoff, 0.02, refractory,
-            1e-6, 64, True)
+            1e-6, 64, True, extras)
         sel = (ex[:n] == 0) & (ey[:n] == 0)
         events += list(zip(et[:n][sel].tolist(), ep[:n][sel].tolist(), strict=True))
     return events

@@ -181,6 +181,7 @@ class PixelSim:
         self.lref = self.lf - (u * (self.c_on + self.c_off) - self.c_off)
         self.tblock = np.full(self.lf.shape, -np.inf)
         self.dnext = np.full(self.lf.shape, -np.inf)
+        self.extras = pixel.no_extras(2, *self.lf.shape)  # and the kernel's other state
         self.parts: list[np.ndarray] = []
         # the kernel's object, parked behind and beside the camera: it never covers a pixel
         g = np.zeros((2, render.GEOM_WIDTH))
@@ -206,7 +207,7 @@ class PixelSim:
                 self.maps.dy, self.maps.dz, self.maps.px_per_rad, frame, self._ones, 0.5, 0.5,
                 self.dvs.dark_level, self.lf, self.lref, self.tblock, self.dnext, self.c_on,
                 self.c_off, self.dvs.cutoff_hz, self.dvs.cutoff_min_fraction,
-                self.dvs.refractory_us, self.dvs.settle_eps, 1 << 14, False)
+                self.dvs.refractory_us, self.dvs.settle_eps, 1 << 14, False, self.extras)
             ev = np.empty(n, EVENT_DTYPE)
             ev["t"], ev["x"], ev["y"], ev["p"] = et[:n], ex[:n], ey[:n], ep[:n]
             self.parts.append(ev)

@@ -56,7 +56,9 @@ class Camera:
         for _ in range(iterations):
             r2 = xn * xn + yn * yn
             g = 1.0 + self.k1 * r2 + self.k2 * r2 * r2
-            xn, yn = xd / g, yd / g
+            prev, xn, yn = xn, xd / g, yd / g
+            if np.max(np.abs(xn - prev)) < 1e-13:  # converged to float precision
+                break
         return xn, yn
 
     def project(self, points) -> tuple[np.ndarray, np.ndarray]:

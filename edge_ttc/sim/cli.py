@@ -23,6 +23,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     parser.add_argument("--noise", choices=("none", "default", "high"), default="default",
                         help="background activity and hot pixels preset (default: default)")
+    parser.add_argument("--randomise", action="store_true",
+                        help="draw each recording's sensor, lighting, scene, optics and tilt "
+                             "from the [randomise] ranges (randomise.* keys; docs/simulator.md); "
+                             "every drawn value is written to its recording.json")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="KEY=VALUE",
                         help="override a simulator knob, e.g. dvs.threshold_on=0.3 "
@@ -65,7 +69,8 @@ def run(args) -> int:
     if args.workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
     cfg = with_noise(SimConfig(object=args.object), args.noise)
-    cfg = apply_overrides(cfg, args.overrides)
+    cfg = apply_overrides(cfg, (["randomise.enabled=true"] if args.randomise else [])
+                          + list(args.overrides))
     if cfg.object != args.object:
         raise ConfigError("--set object=... conflicts with --object; use --object")
     start = time.perf_counter()

@@ -75,6 +75,14 @@ class DVSConfig:
     settle_eps: float = 1e-3  # |input - low-pass state| below which a pixel counts as settled
     random_initial_ref: bool = True  # each pixel starts at a random point between its thresholds
     sensor_seed: int = -1  # mismatch and hot pixels belong to the sensor; < 0: the set's seed
+    # Leak: junction leakage drifts each reference down, so a static pixel fires ON events at
+    # about this rate (per pixel, spread by a factor-of-two mismatch); 0: none.
+    leak_rate_hz: float = 0.0
+    timestamp_jitter_us: float = 0.0  # std of the pixel-to-arbiter latency noise on every event
+    # The readout (arbiter, FIFO, link) serves events at most this fast: a burst above it is
+    # delayed, and an event that would wait longer than readout_queue_us is dropped; 0: no limit.
+    readout_rate_mev_s: float = 0.0
+    readout_queue_us: float = 1000.0
 
     def __post_init__(self):
         for name in ("threshold_on", "threshold_off", "threshold_min"):
@@ -82,7 +90,7 @@ class DVSConfig:
                 raise ConfigError(f"dvs.{name} must be > 0, got {getattr(self, name)}")
         nonneg = ("threshold_sigma", "refractory_us", "cutoff_hz", "ba_rate_hz",
                   "hot_pixel_rate_hz", "hot_pixel_fraction", "dark_level", "min_substep_us",
-                  "settle_eps")
+                  "settle_eps", "leak_rate_hz", "timestamp_jitter_us", "readout_rate_mev_s")
         for name in nonneg:
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"dvs.{name} must be >= 0, got {getattr(self, name)}")
@@ -94,6 +102,8 @@ class DVSConfig:
             raise ConfigError("dvs.max_substep_us must be >= dvs.min_substep_us and >= 1")
         if not 0 < self.cutoff_min_fraction <= 1 or not self.lux_ref > 0:
             raise ConfigError("dvs.cutoff_min_fraction must be in (0, 1], dvs.lux_ref > 0")
+        if not self.readout_queue_us > 0:
+            raise ConfigError(f"dvs.readout_queue_us must be > 0, got {self.readout_queue_us}")
 
 
 @dataclass(frozen=True)
@@ -122,6 +132,16 @@ class SceneConfig:
     tip_reflectance_min: float = 0.05  # dart tip: a different colour from the body
     tip_reflectance_max: float = 0.9
     tip_contrast_min: float = 0.3  # |ln(tip / body)| at least this, so the tip reads differently
+    # Mains flicker: a lamp lights a patch of the scene (flicker_area of the image) with its
+    # light modulated by 1 + depth·sin(2π f t); f is twice the mains frequency (100 or 120 Hz).
+    flicker_depth: float = 0.0
+    flicker_hz: float = 100.0
+    flicker_area: float = 0.2
+    clutter_count: int = 0  # static shapes (boxes, discs) of other reflectances on the background
+    # The throw's axis (gravity for the ball, the line of fire for the dart) tilted from the
+    # camera's by this angle, about an image-plane axis at tilt_axis_deg from +X.
+    tilt_deg: float = 0.0
+    tilt_axis_deg: float = 0.0
 
     def __post_init__(self):
         for name in ("r_max_m", "z_near_m", "trajectory_rate_hz", "integration_dt_us", "lux_min"):
@@ -138,6 +158,14 @@ class SceneConfig:
             raise ConfigError("scene reflectances must be > 0")
         if self.preroll_us < 0 or self.postroll_us < 0 or self.start_jitter_us < 0:
             raise ConfigError("scene.preroll_us, postroll_us and start_jitter_us must be >= 0")
+        if not 0 <= self.flicker_depth < 1 or not 0 < self.flicker_area <= 1:
+            raise ConfigError("scene.flicker_depth must be in [0, 1), scene.flicker_area in (0, 1]")
+        if not 1 <= self.flicker_hz <= 1000:
+            raise ConfigError(f"scene.flicker_hz must be in [1, 1000], got {self.flicker_hz}")
+        if not 0 <= self.clutter_count <= 100:
+            raise ConfigError(f"scene.clutter_count must be in [0, 100], got {self.clutter_count}")
+        if not 0 <= self.tilt_deg <= 30:
+            raise ConfigError(f"scene.tilt_deg must be in [0, 30], got {self.tilt_deg}")
 
 
 @dataclass(frozen=True)
@@ -185,6 +213,116 @@ class DartConfig:
 
 
 @dataclass(frozen=True)
+class RandomiseConfig:
+    """Ranges a recording's sensor and scene are drawn from when ``enabled`` (one draw per
+    recording from its own stream, every value written to recording.json under ``randomised``).
+
+    A range ``x_min``..``x_max`` is drawn uniformly, or log-uniformly where the quantity spans
+    decades (marked "log"). docs/simulator.md gives the sources behind each range.
+    """
+
+    enabled: bool = False
+    # Contrast thresholds, ON and OFF drawn independently: 0.1-0.5 log units covers the
+    # DVS128/DAVIS346 bias range (nominal ~0.15-0.3) and the ESIM/v2e settings in use.
+    threshold_min: float = 0.1
+    threshold_max: float = 0.5
+    mismatch_min: float = 0.01  # threshold std across pixels: v2e's 0.03 inside; DAVIS ~2-4 %
+    mismatch_max: float = 0.06
+    refractory_us_min: float = 5.0  # log: Prophesee/DAVIS refractory biases, ~µs to ~1 ms
+    refractory_us_max: float = 1000.0
+    cutoff_hz_min: float = 500.0  # log: photoreceptor bandwidth in bright light (kHz for a
+    cutoff_hz_max: float = 6000.0  # DVS128-class pixel); it falls with intensity (dvs.cutoff_*)
+    cutoff_min_fraction: float = 0.05  # ... down to this share of it in the dimmest pixels
+    leak_rate_hz_min: float = 0.01  # log: v2e's leak 0.1 Hz inside; warm sensors leak more
+    leak_rate_hz_max: float = 1.0
+    ba_rate_hz_min: float = 0.02  # log, two decades: Gen4/IMX636 ~0.1 Hz/px to DAVIS346 in dim
+    ba_rate_hz_max: float = 2.0  # light (before the illumination scaling, dvs.ba_illum_exponent)
+    hot_pixel_fraction_min: float = 1e-5  # log
+    hot_pixel_fraction_max: float = 1e-3
+    hot_pixel_rate_hz_min: float = 10.0  # log
+    hot_pixel_rate_hz_max: float = 1000.0
+    timestamp_jitter_us_min: float = 1.0  # log: latency jitter, µs in bright light to a few
+    timestamp_jitter_us_max: float = 300.0  # hundred µs in dim light (DVS-Voltmeter)
+    readout_rate_mev_s_min: float = 2.0  # log: DAVIS346 USB ~12 Mev/s, EVK4 ERC settings
+    readout_rate_mev_s_max: float = 100.0
+    readout_queue_us_min: float = 200.0  # log
+    readout_queue_us_max: float = 5000.0
+    flicker_probability: float = 0.3  # share of recordings with a flickering lamp in view
+    flicker_depth_min: float = 0.05  # LED drivers ~5-100 %, fluorescent ~30 %
+    flicker_depth_max: float = 0.8
+    flicker_area_min: float = 0.05
+    flicker_area_max: float = 0.3
+    lux_min: float = 30.0  # log: dim indoor to bright indoor / overcast daylight
+    lux_max: float = 10000.0
+    size_scale_min: float = 0.85  # object diameter and length times this (other balls, darts)
+    size_scale_max: float = 1.15
+    reflectance_min: float = 0.03  # object and background mean, drawn independently: both
+    reflectance_max: float = 0.95  # dark-on-bright and bright-on-dark
+    contrast_min: float = 0.3  # |ln(object / background)| at least this: the object is visible
+    texture_contrast_min: float = 0.05
+    texture_contrast_max: float = 0.6
+    texture_scale_px_min: float = 6.0  # log
+    texture_scale_px_max: float = 64.0
+    tiles_probability: float = 0.5  # panel joints in view (else a plain textured surface)
+    tile_px_min: float = 60.0
+    tile_px_max: float = 200.0
+    clutter_max: int = 12  # static shapes on the background, 0..clutter_max
+    distractor_probability: float = 0.3
+    distractor_diameter_m_min: float = 0.04
+    distractor_diameter_m_max: float = 0.25
+    distractor_depth_m_min: float = 1.6  # behind every flight start (dart <= 1 m, ball ~1.3 m)
+    distractor_depth_m_max: float = 3.5
+    distractor_speed_mps_min: float = 0.3
+    distractor_speed_mps_max: float = 2.0
+    focal_scale_min: float = 0.87  # log: fx, fy times this (lens and pixel-pitch spread)
+    focal_scale_max: float = 1.15
+    principal_offset_px: float = 20.0  # cx, cy each within the image centre +- this
+    k1_min: float = -0.25  # radial distortion of small-format C/CS-mount lenses
+    k1_max: float = 0.05
+    k2_min: float = -0.05
+    k2_max: float = 0.05
+    tilt_deg_max: float = 5.0  # between the camera's axis and the throw's, any direction
+
+    def __post_init__(self):
+        names = [f.name for f in dataclasses.fields(self)]
+        for lo in (n for n in names if n.endswith("_min") and n[:-4] + "_max" in names):
+            hi = lo[:-4] + "_max"
+            low, high = getattr(self, lo), getattr(self, hi)
+            if low > high or (low < 0 and not lo.startswith("k")):  # distortion may be < 0
+                raise ConfigError(f"randomise: need 0 <= {lo} <= {hi}, got {low}, {high}")
+        for name in names:
+            if name.endswith("_probability") and not 0 <= getattr(self, name) <= 1:
+                raise ConfigError(f"randomise.{name} must be in [0, 1]")
+        if not self.threshold_min > 0 or not self.refractory_us_min > 0:
+            raise ConfigError("randomise: thresholds and refractory periods must be > 0")
+        if not 0 < self.cutoff_min_fraction <= 1 or self.clutter_max < 0:
+            raise ConfigError("randomise: cutoff_min_fraction in (0, 1], clutter_max >= 0")
+        if not self.focal_scale_min > 0 or not 0 <= self.tilt_deg_max <= 30:
+            raise ConfigError("randomise: focal_scale_min > 0, tilt_deg_max in [0, 30]")
+
+
+@dataclass(frozen=True)
+class DistractorConfig:
+    """An unrelated object crossing the view behind the flight (a person, a swinging lamp):
+    a capsule at constant depth moving parallel to the sensor, never on a collision course."""
+
+    enabled: bool = False
+    diameter_m: float = 0.1
+    length_m: float = 0.2  # >= diameter_m; the axis lies parallel to the sensor
+    depth_m: float = 2.0  # Z; kept behind every point of the flight
+    speed_mps: float = 1.0  # image motion stays under 1 px/ms (sub-steps are <= 0.5 ms)
+    reflectance: float = 0.5
+
+    def __post_init__(self):
+        if not 0.01 <= self.diameter_m <= self.length_m <= 2.0:
+            raise ConfigError("distractor: need 0.01 <= diameter_m <= length_m <= 2")
+        if not 0.5 <= self.depth_m <= 20 or not 0 <= self.speed_mps <= 10:
+            raise ConfigError("distractor: need depth_m in [0.5, 20], speed_mps in [0, 10]")
+        if not 0 < self.reflectance <= 1:
+            raise ConfigError("distractor.reflectance must be in (0, 1]")
+
+
+@dataclass(frozen=True)
 class SimConfig:
     object: str = "ball"
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -192,6 +330,8 @@ class SimConfig:
     scene: SceneConfig = field(default_factory=SceneConfig)
     ball: BallConfig = field(default_factory=BallConfig)
     dart: DartConfig = field(default_factory=DartConfig)
+    distractor: DistractorConfig = field(default_factory=DistractorConfig)
+    randomise: RandomiseConfig = field(default_factory=lambda: RandomiseConfig())
 
     def __post_init__(self):
         if self.object not in OBJECTS:

@@ -40,12 +40,13 @@ from edge_ttc import __version__
 from edge_ttc.bins import R_EDGES_M, THETA_EDGES_DEG
 from edge_ttc.errors import EdgeTTCError
 from edge_ttc.events import EVENT_DTYPE
-from edge_ttc.sim import pixel, render
+from edge_ttc.sim import pixel, randomise, render
 from edge_ttc.sim.camera import Camera, ray_maps
 from edge_ttc.sim.config import SimConfig, from_dict
 from edge_ttc.sim.scene import Scene, recording_seed, sample_scene, streams
+from edge_ttc.sim.trajectory import gravity
 
-SIMULATOR_VERSION = f"edge_ttc.sim 1 (edge-ttc {__version__})"
+SIMULATOR_VERSION = f"edge_ttc.sim 2 (edge-ttc {__version__})"
 GRID_US = 5.0  # resolution at which the image motion is measured to place the sub-steps
 RECORDING_FILES = ("events.raw", "trajectory.csv", "recording.json")
 
@@ -164,6 +165,105 @@ def _step_geometry(scene: Scene, cam: Camera, t_steps: np.ndarray, t_near: float
     return geom, boxes, moving, motion
 
 
+SETTLE_TICK_US = 50.0  # unsettled pixels outside every region are revisited this often
+
+
+@dataclass(frozen=True)
+class Extras:
+    """What a recording films besides the object (a distractor, a flickering patch) as the
+    pixel model takes them (``pixel.extras``), and their description for recording.json."""
+
+    distractor: tuple  # rows, boxes, motion, reflectance
+    flicker: tuple  # fmap, fbox, fmod, fvisit
+    meta: dict
+
+    def arrays(self, t_steps: np.ndarray, cam: Camera) -> tuple:
+        tick = np.floor(t_steps / SETTLE_TICK_US)
+        svisit = np.ones(t_steps.size, np.bool_)
+        svisit[1:] = tick[1:] > tick[:-1]
+        return pixel.extras(t_steps.size, cam.height, cam.width, svisit, self.distractor,
+                            self.flicker)
+
+
+@dataclass(frozen=True)
+class _Sphere:
+    radius_m: float
+
+
+def _distractor(cfg: SimConfig, scene: Scene, cam: Camera, t_steps: np.ndarray,
+                rng: np.random.Generator) -> tuple[tuple | None, dict | None]:
+    """The distractor at each sub-step (None when it is off): a straight crossing at constant
+    depth, behind every point of the flight, through a random point of the view at a random
+    time."""
+    d = cfg.distractor
+    if not d.enabled:
+        return None, None
+    z = max(d.depth_m, float(scene.trajectory.pos[:, 2].max()) + d.length_m + 0.2)
+    u, v = rng.uniform(0, cam.width), rng.uniform(0, cam.height)
+    centre = np.array([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z])
+    t_c = rng.uniform(0.0, scene.t_end_us)
+    heading = rng.uniform(0.0, 2.0 * math.pi)
+    axis_angle = rng.uniform(0.0, math.pi)
+    vel = d.speed_mps * np.array([math.cos(heading), math.sin(heading), 0.0])
+    half = 0.5 * (d.length_m - d.diameter_m)
+    axis = half * np.array([math.cos(axis_angle), math.sin(axis_angle), 0.0])
+    c = centre + np.outer((t_steps - t_c) * 1e-6, vel)
+    rows = np.zeros((t_steps.size, render.GEOM_WIDTH))
+    rows[:, render.GA:render.GA + 3] = c + axis
+    rows[:, render.GB:render.GB + 3] = c - axis
+    rows[:, render.G_RHO] = 0.5 * d.diameter_m
+    rows[:, render.G_TIP] = -1.0
+    rows[:, render.G_PRESENT] = 1.0
+    motion = np.concatenate([[0.0], np.cumsum(image_motion(cam, _Sphere(0.5 * d.diameter_m),
+                                                            rows))])
+    meta = {"depth_m": z, "centre_m": centre.tolist(), "t_centre_us": t_c,
+            "velocity_mps": vel.tolist(), "diameter_m": d.diameter_m, "length_m": d.length_m,
+            "axis_deg": math.degrees(axis_angle), "reflectance": d.reflectance}
+    return (rows, render.pixel_boxes(cam, rows), motion, d.reflectance), meta
+
+
+def _flicker(cfg: SimConfig, cam: Camera, t_steps: np.ndarray,
+             rng: np.random.Generator) -> tuple[tuple | None, dict | None]:
+    sc = cfg.scene
+    if sc.flicker_depth <= 0:
+        return None, None
+    fmap = render.flicker_map(cam, sc.flicker_area, sc.flicker_depth, rng)
+    ys, xs = np.nonzero(fmap > 0)
+    fbox = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], np.int64)
+    phase = rng.uniform(0.0, 2.0 * math.pi)
+    fmod = np.sin(2.0 * math.pi * sc.flicker_hz * t_steps * 1e-6 + phase)
+    # 16 looks per period (the quiet sub-steps are <= 0.5 ms apart anyway)
+    tick = np.floor(t_steps * sc.flicker_hz * 16 * 1e-6)
+    fvisit = np.zeros(t_steps.size, np.bool_)
+    fvisit[1:] = tick[1:] > tick[:-1]
+    meta = {"hz": sc.flicker_hz, "depth": sc.flicker_depth, "area": sc.flicker_area,
+            "box_px": fbox.tolist(), "phase_rad": phase}
+    return (fmap, fbox, fmod, fvisit), meta
+
+
+def scene_extras(cfg: SimConfig, scene: Scene, cam: Camera, t_steps: np.ndarray,
+                 rng: np.random.Generator) -> Extras:
+    distractor, dmeta = _distractor(cfg, scene, cam, t_steps, rng)
+    flicker, fmeta = _flicker(cfg, cam, t_steps, rng)
+    return Extras(distractor, flicker, {"distractor": dmeta, "flicker": fmeta})
+
+
+def _initial_log_intensity(cfg, scene, geom, extras: Extras, maps, bg, illum) -> np.ndarray:
+    refl0 = bg
+    if extras.distractor is not None:
+        rows, _, _, refl = extras.distractor
+        refl0 = render.render_frame(rows[0], maps.dx, maps.dy, maps.dz, maps.px_per_rad,
+                                    refl0, refl, refl)
+    if geom[0, render.G_PRESENT] > 0:
+        refl0 = render.render_frame(geom[0], maps.dx, maps.dy, maps.dz, maps.px_per_rad, refl0,
+                                    scene.body_reflectance, scene.tip_reflectance)
+    intensity = refl0 * illum
+    if extras.flicker is not None:
+        fmap, _, fmod, _ = extras.flicker
+        intensity = intensity * (1.0 + fmap * fmod[0])
+    return np.log(intensity + cfg.dvs.dark_level)
+
+
 def simulate(cfg: SimConfig, set_seed: int, index: int, skip: bool = True,
              scene: Scene | None = None) -> SimResult:
     """Simulate recording ``index`` of the set seeded ``set_seed`` (pure: nothing written).
@@ -171,10 +271,15 @@ def simulate(cfg: SimConfig, set_seed: int, index: int, skip: bool = True,
     ``skip=False`` visits every pixel of each sub-step's region (a check on the optimisation;
     the events are the same). ``scene``: film this scene instead of the sampled one (e.g. a
     moved copy from ``scene.transformed``) with the recording's own background, pixel state,
-    noise and sensor: the streams are independent, so only the object changes.
+    noise and sensor: the streams are independent, so only the object changes. With
+    ``cfg.randomise.enabled`` the recording's own configuration is drawn first
+    (``randomise.draw``) and simulated as any other.
     """
     seed = recording_seed(set_seed, index)
     rng = streams(seed)
+    drawn = None
+    if cfg.randomise.enabled:
+        cfg, drawn = randomise.draw(cfg, rng["randomise"])
     if scene is None:
         scene = sample_scene(cfg, rng["scene"])
     cam = Camera.from_config(cfg.camera)
@@ -189,11 +294,8 @@ def simulate(cfg: SimConfig, set_seed: int, index: int, skip: bool = True,
     t_near = max(scene.t_near_us(sc.z_near_m), scene.trajectory.t_appear_us)
     t_steps = substep_times(scene, cam, cfg, t_near)
     geom, boxes, moving, motion = _step_geometry(scene, cam, t_steps, t_near)
-    refl0 = bg
-    if geom[0, render.G_PRESENT] > 0:
-        refl0 = render.render_frame(geom[0], maps.dx, maps.dy, maps.dz, maps.px_per_rad, bg,
-                                    scene.body_reflectance, scene.tip_reflectance)
-    lf = np.log(refl0 * illum + dvs.dark_level)
+    extras = scene_extras(cfg, scene, cam, t_steps, rng["extras"])
+    lf = _initial_log_intensity(cfg, scene, geom, extras, maps, bg, illum)
     lref = lf.copy()
     if dvs.random_initial_ref:
         u = rng["pixels"].random(lf.shape)
@@ -204,22 +306,36 @@ def simulate(cfg: SimConfig, set_seed: int, index: int, skip: bool = True,
         t_steps, geom, boxes, moving, motion, maps.dx, maps.dy, maps.dz, maps.px_per_rad, bg,
         illum, scene.body_reflectance, scene.tip_reflectance, dvs.dark_level,
         lf, lref, tblock, dnext, c_on, c_off, dvs.cutoff_hz, dvs.cutoff_min_fraction,
-        dvs.refractory_us, dvs.settle_eps, 1 << 16, skip)
+        dvs.refractory_us, dvs.settle_eps, 1 << 16, skip, extras.arrays(t_steps, cam))
     obj = np.empty(n, dtype=EVENT_DTYPE)
     obj["t"], obj["x"], obj["y"], obj["p"] = et[:n], ex[:n], ey[:n], ep[:n]
 
     ba_rate = effective_ba_rate(dvs, scene.lux)
     noise = pixel.noise_events(rng["noise"], cam.width, cam.height, 0.0, scene.t_end_us,
                                ba_rate, dvs.ba_on_fraction, hot, dvs.hot_pixel_rate_hz)
-    events = np.concatenate([obj, noise])
+    leak = pixel.leak_events(rng["readout"], cam.width, cam.height, scene.t_end_us,
+                             dvs.leak_rate_hz)
+    events = np.concatenate([obj, noise, leak])
     events = events[np.argsort(events["t"], kind="stable")]
+    events = pixel.jitter_times(rng["readout"], events, dvs.timestamp_jitter_us)
+    events, dropped = pixel.readout_limit(events, dvs.readout_rate_mev_s, dvs.readout_queue_us)
 
     t_traj, p_traj = scene.trajectory.samples(sc.trajectory_rate_hz)
     in_view = (boxes[:, 2] > boxes[:, 0]) & (t_steps <= t_near)
     visible = [float(t_steps[in_view][0]), float(t_steps[in_view][-1])] if in_view.any() else None
     meta = _metadata(cfg, scene, cam, seed, set_seed, index, sensor_seed, hot.size, ba_rate,
                      t_near, visible, obj, noise.size, t_steps.size)
+    meta["events"].update({"count": int(events.size), "leak_events": int(leak.size),
+                           "dropped_by_readout": dropped})
+    meta["extras"] = extras.meta
+    if drawn is not None:
+        meta["randomised"] = drawn
     return SimResult(events, scene, meta, t_traj, p_traj)
+
+
+def trajectory_gravity(cfg: SimConfig) -> np.ndarray:
+    axis = (0.0, 0.0, -1.0) if cfg.object == "ball" else (0.0, 1.0, 0.0)
+    return gravity(axis, cfg.scene)
 
 
 def effective_ba_rate(dvs, lux: float) -> float:
@@ -257,6 +373,7 @@ def _metadata(cfg, scene: Scene, cam, seed, set_seed, index, sensor_seed, n_hot,
             "start_m": [float(v) for v in p0], "start_velocity_mps": [float(v) for v in v0],
             "speed_min_mps": smin, "speed_max_mps": smax,
             "gravity_axis": "-Z" if scene.kind == "ball" else "+Y",
+            "gravity_mps2": trajectory_gravity(cfg).tolist(),
         },
         "t_first_event_us": int(obj_events["t"].min()) if obj_events.size else None,
         "t_appear_us": tr.t_appear_us,

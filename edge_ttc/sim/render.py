@@ -153,7 +153,43 @@ def background(kind: str, cam: Camera, mean: float, sc, rng: np.random.Generator
     img = mean * (1.0 + sc.texture_contrast * tex)
     if sc.tile_px > 0:
         img *= _joints(kind, h, w, sc.tile_px, rng)
+    for _ in range(sc.clutter_count):
+        _paint_shape(img, rng)
     return np.clip(img, 0.02, 1.0).astype(np.float64)
+
+
+def _paint_shape(img: np.ndarray, rng: np.random.Generator) -> None:
+    """A static shape (a rotated box or a disc, 8-80 px, anti-aliased) of another reflectance
+    painted in place: clutter on the wall or ceiling, whose edges the object passes over."""
+    h, w = img.shape
+    cx, cy = rng.uniform(0, w), rng.uniform(0, h)
+    a, b = rng.uniform(4.0, 40.0, 2)
+    angle = rng.uniform(0.0, math.pi)
+    refl = rng.uniform(0.03, 0.95)
+    disc = rng.random() < 0.5
+    x0, x1 = int(max(cx - 58, 0)), int(min(cx + 58, w))
+    y0, y1 = int(max(cy - 58, 0)), int(min(cy + 58, h))
+    if x0 >= x1 or y0 >= y1:
+        return
+    yy, xx = np.mgrid[y0:y1, x0:x1].astype(np.float64)
+    u = (xx - cx) * math.cos(angle) + (yy - cy) * math.sin(angle)
+    v = -(xx - cx) * math.sin(angle) + (yy - cy) * math.cos(angle)
+    d = np.hypot(u, v) - a if disc else np.maximum(np.abs(u) - a, np.abs(v) - b)
+    c = np.clip(0.5 - d, 0.0, 1.0)
+    img[y0:y1, x0:x1] = (1.0 - c) * img[y0:y1, x0:x1] + c * refl
+
+
+def flicker_map(cam: Camera, area: float, depth: float, rng: np.random.Generator) -> np.ndarray:
+    """Per-pixel modulation depth of a lamp-lit patch: a rectangle of ``area`` of the image
+    (random aspect and place) with soft edges (a few px of penumbra); 0 elsewhere."""
+    h, w = cam.height, cam.width
+    aspect = math.exp(rng.uniform(-0.7, 0.7))
+    pw = min(math.sqrt(area * w * h * aspect), w)
+    ph = min(area * w * h / pw, h)
+    x0, y0 = rng.uniform(0, w - pw), rng.uniform(0, h - ph)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    d = np.maximum(np.maximum(x0 - xx, xx - (x0 + pw)), np.maximum(y0 - yy, yy - (y0 + ph)))
+    return depth * np.clip(0.5 - d / 4.0, 0.0, 1.0)
 
 
 def _joints(kind: str, h: int, w: int, pitch: float, rng) -> np.ndarray:

@@ -18,7 +18,9 @@ from edge_ttc.bins import polar, r_bin, theta_bin
 from edge_ttc.sim.config import SimConfig
 from edge_ttc.sim.trajectory import Trajectory, ball_flight, dart_flight
 
-STREAMS = ("scene", "texture", "pixels", "noise")
+# Appended streams never move the earlier ones (SeedSequence children are numbered), so a
+# recording without randomisation, distractor or sensor effects is what it was before them.
+STREAMS = ("scene", "texture", "pixels", "noise", "randomise", "extras", "readout")
 
 
 def recording_seed(set_seed: int, index: int) -> int:

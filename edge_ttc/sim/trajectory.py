@@ -5,7 +5,8 @@ construction (the state at ``t_impact_us`` is (X, Y, 0)), the way motion capture
 them. The sampled ranges (start height/distance, speed, flight time) are then checked on the
 integrated trajectory and a sample that misses them is drawn again.
 
-Ball: the camera looks up, gravity is -Z. The tracked flight starts at Z = h with the ball
+Ball: the camera looks up, gravity is -Z (tilted by ``scene.tilt_deg`` when the camera is not
+square to the throw, as for the dart). The tracked flight starts at Z = h with the ball
 already falling; before that (the pre-roll) the physics is continued backwards up to the
 release point (the apex, where the ball is at rest in the hand) and held there.
 Dart: the camera looks horizontally, gravity is +Y (image down). The dart exists from the
@@ -180,8 +181,22 @@ def _assemble(pos_b, vel_b, t_start_us, dt_us, k, g, pre_b=None) -> Trajectory:
     return Trajectory(t, pos, vel, t_start_us, t_impact, 0.0)
 
 
+def gravity(axis: tuple[float, float, float], scene: SceneConfig) -> np.ndarray:
+    """Gravity in the camera frame: along ``axis`` (the scene's own, unit), tilted by
+    ``scene.tilt_deg`` about the image-plane direction at ``scene.tilt_axis_deg`` from +X."""
+    g = scene.gravity * np.asarray(axis, dtype=np.float64)
+    if scene.tilt_deg == 0.0:
+        return g
+    a = math.radians(scene.tilt_axis_deg)
+    k = np.array([math.cos(a), math.sin(a), 0.0])
+    phi = math.radians(scene.tilt_deg)
+    # Rodrigues' rotation of g about the unit axis k
+    return (g * math.cos(phi) + np.cross(k, g) * math.sin(phi)
+            + k * float(k @ g) * (1.0 - math.cos(phi)))
+
+
 def ball_flight(rng, ball: BallConfig, scene: SceneConfig, t_start_us: float) -> Trajectory:
-    g = np.array([0.0, 0.0, -scene.gravity])
+    g = gravity((0.0, 0.0, -1.0), scene)
     k = drag_constant(ball.diameter_m, ball.mass_kg, ball.drag_coefficient, scene.air_density)
     dt = scene.integration_dt_us
     for _ in range(MAX_TRIES):
@@ -225,7 +240,7 @@ def _ball_preroll(p0, v0, t_start_us, dt_us, k, g):
 
 
 def dart_flight(rng, dart: DartConfig, scene: SceneConfig, t_start_us: float) -> Trajectory:
-    g = np.array([0.0, scene.gravity, 0.0])
+    g = gravity((0.0, 1.0, 0.0), scene)
     k = drag_constant(dart.diameter_m, dart.mass_kg, dart.drag_coefficient, scene.air_density)
     dt = scene.integration_dt_us
     for _ in range(MAX_TRIES):
