@@ -79,12 +79,20 @@ class Augmentation:
     drop: float = 0.0
     noise_hz: float = 0.0
     seed: int = 0
+    # Sensor-side edits of every event (object and scene alike), labels unchanged; see
+    # ``sensor_edits`` for what each stands for.
+    thin: float = 0.0
+    hot_pixels: int = 0
+    hot_rate_hz: float = 0.0
+    swap_polarity: bool = False
 
     def __post_init__(self) -> None:
         if not all(math.isfinite(v) for v in (self.rotation_deg, *self.shift_m)):
             raise ConfigError(f"augmentation angles and shifts must be finite: {self}")
         if self.jitter_us < 0 or self.noise_hz < 0 or not 0 <= self.drop < 1:
             raise ConfigError(f"need jitter_us >= 0, noise_hz >= 0, 0 <= drop < 1: {self}")
+        if not 0 <= self.thin < 1 or self.hot_pixels < 0 or self.hot_rate_hz < 0:
+            raise ConfigError(f"need 0 <= thin < 1, hot_pixels >= 0, hot_rate_hz >= 0: {self}")
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -470,7 +478,43 @@ def augment(truth: GroundTruth, events: np.ndarray, aug: Augmentation, margin_px
         t0, t1 = (int(events["t"][0]), int(events["t"][-1]) + 1) if events.size else (0, 0)
         cam = truth.camera
         out = merge(out, noise_events(r_noise, cam.width, cam.height, t0, t1, aug.noise_hz))
-    return out, moved
+    return sensor_edits(out, aug, truth.camera.width, truth.camera.height), moved
+
+
+def sensor_edits(events: np.ndarray, aug: Augmentation, width: int,
+                 height: int) -> np.ndarray:
+    """The edits that stand for another sensor filming the same flight; none moves the object,
+    so every label is the original's.
+
+    - ``thin``: each event dropped with this probability: a less sensitive sensor (higher
+      thresholds, lower contrast) makes proportionally fewer events along the same edges;
+    - ``hot_pixels`` at ``hot_rate_hz`` each: Poisson events at fixed random pixels;
+    - ``swap_polarity``: ON and OFF exchanged: the same flight with the contrast reversed
+      (a bright object on a dark scene for a dark one on a bright scene), which changes the
+      sign of every log-intensity step and not its size.
+    """
+    if not (aug.thin or aug.hot_pixels or aug.swap_polarity):
+        return events
+    ss = np.random.SeedSequence(int(aug.seed), spawn_key=(0x5E45,))
+    r_thin, r_hot = (np.random.default_rng(s) for s in ss.spawn(2))
+    out = events
+    if aug.thin > 0:
+        out = out[r_thin.random(out.size) >= aug.thin]
+    if aug.hot_pixels > 0 and aug.hot_rate_hz > 0 and out.size:
+        t0, t1 = int(out["t"][0]), int(out["t"][-1]) + 1
+        idx = r_hot.choice(width * height, size=min(aug.hot_pixels, width * height),
+                           replace=False)
+        counts = r_hot.poisson(aug.hot_rate_hz * (t1 - t0) * 1e-6, idx.size)
+        px = np.repeat(idx, counts)
+        hot = np.empty(px.size, EVENT_DTYPE)
+        hot["t"] = r_hot.integers(t0, t1, px.size)
+        hot["x"], hot["y"] = px % width, px // width
+        hot["p"] = r_hot.random(px.size) < 0.5
+        out = merge(out, hot[np.argsort(hot["t"], kind="stable")])
+    if aug.swap_polarity:
+        out = out.copy()
+        out["p"] = 1 - out["p"]
+    return out
 
 
 def _check_events(events: np.ndarray) -> None:
@@ -533,9 +577,10 @@ class Variant:
     seed: int
 
     def augmentation(self, jitter_us: float = 0.0, drop: float = 0.0,
-                     noise_hz: float = 0.0) -> Augmentation:
+                     noise_hz: float = 0.0, **sensor) -> Augmentation:
+        """This copy's augmentation; ``sensor``: ``Augmentation``'s sensor-side fields."""
         return Augmentation(self.rotation_deg, self.shift_m, jitter_us, drop, noise_hz,
-                            self.seed)
+                            self.seed, **sensor)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)

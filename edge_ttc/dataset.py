@@ -81,6 +81,12 @@ class DatasetConfig:
     time_jitter_us: float = 0.0
     drop: float = 0.0
     noise_hz: float = 0.0
+    # Per augmented copy (never the originals, which stay byte-identical to the runtime's
+    # tensors), drawn from the copy's seed: the sensor-side edits of ``augment.sensor_edits``.
+    thin_max: float = 0.0  # drop each event with probability U[0, thin_max]
+    noise_hz_max: float = 0.0  # extra background activity, U[0, noise_hz_max] per pixel
+    hot_pixels_max: int = 0  # U{0..max} hot pixels at 10-1000 Hz (log-uniform) each
+    swap_polarity: float = 0.0  # probability of exchanging ON and OFF
     compress_level: int = 6  # zlib level of the shards (6: what np.savez_compressed uses)
 
     def __post_init__(self) -> None:
@@ -92,6 +98,24 @@ class DatasetConfig:
             raise ConfigError("readout_stride and shard_examples must be >= 1")
         if not 0 <= self.compress_level <= 9:
             raise ConfigError(f"compress_level must be 0..9, got {self.compress_level}")
+        if not 0 <= self.thin_max < 1 or not 0 <= self.swap_polarity <= 1:
+            raise ConfigError("thin_max must be in [0, 1), swap_polarity in [0, 1]")
+        if self.noise_hz_max < 0 or not 0 <= self.hot_pixels_max <= 10000:
+            raise ConfigError("noise_hz_max must be >= 0, hot_pixels_max in [0, 10000]")
+
+    def sensor_edits(self, variant_seed: int, original: bool) -> dict:
+        """A copy's draw of the sensor-side edits (``Augmentation`` fields); none for an
+        original."""
+        if original:
+            return {}
+        rng = np.random.default_rng(np.random.SeedSequence(int(variant_seed),
+                                                           spawn_key=(0xDE15,)))
+        thin, noise, swap = rng.uniform(0.0, self.thin_max), rng.uniform(), rng.random()
+        hot, rate = int(rng.integers(0, self.hot_pixels_max + 1)), math.exp(
+            rng.uniform(math.log(10.0), math.log(1000.0)))
+        return {"thin": thin, "hot_pixels": hot, "hot_rate_hz": rate if hot else 0.0,
+                "swap_polarity": bool(swap < self.swap_polarity),
+                "noise_hz": self.noise_hz + noise * self.noise_hz_max}
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -338,7 +362,9 @@ def build_shard(out: str, plan: dict, split: str, k: int) -> dict:
             events = read_events(folder / "events.raw")
             cache = {v.source: (truth, events, object_mask(truth, events, cfg.margin_px))}
         truth, events, mask = cache[v.source]
-        aug = v.augmentation(cfg.time_jitter_us, cfg.drop, cfg.noise_hz)
+        edits = cfg.sensor_edits(v.seed, v.variant == "orig")
+        noise_hz = edits.pop("noise_hz", cfg.noise_hz)
+        aug = v.augmentation(cfg.time_jitter_us, cfg.drop, noise_hz, **edits)
         name = f"{v.source}/{v.variant}"
         ev, moved = augment(truth, events, aug, margin_px=cfg.margin_px, density=cfg.density,
                             mask=mask, variant=name)

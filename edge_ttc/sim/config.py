@@ -277,10 +277,12 @@ class RandomiseConfig:
     focal_scale_min: float = 0.87  # log: fx, fy times this (lens and pixel-pitch spread)
     focal_scale_max: float = 1.15
     principal_offset_px: float = 20.0  # cx, cy each within the image centre +- this
-    k1_min: float = -0.25  # radial distortion of small-format C/CS-mount lenses
+    # Radial distortion of small-format C/CS-mount lenses at this field of view; stronger
+    # barrel distortion folds the model over inside the image (x_d stops growing with x).
+    k1_min: float = -0.12
     k1_max: float = 0.05
-    k2_min: float = -0.05
-    k2_max: float = 0.05
+    k2_min: float = -0.02
+    k2_max: float = 0.02
     tilt_deg_max: float = 5.0  # between the camera's axis and the throw's, any direction
 
     def __post_init__(self):

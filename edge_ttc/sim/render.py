@@ -212,7 +212,8 @@ def illumination(cam: Camera, lux: float, lux_ref: float, vignetting: float) -> 
     maps = ray_maps(cam)
     corner = math.hypot((cam.width - 1) / 2 / cam.fx, (cam.height - 1) / 2 / cam.fy)
     r2 = ((1.0 / maps.dz) ** 2 - 1.0) / max(corner * corner, 1e-12)
-    return (lux / lux_ref) * (1.0 - vignetting * r2)
+    # A distorted lens sees past the pinhole's corner angle: the fall-off never reaches 0.
+    return (lux / lux_ref) * np.maximum(1.0 - vignetting * r2, 0.05)
 
 
 @nb.njit(cache=True)

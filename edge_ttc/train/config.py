@@ -79,6 +79,9 @@ class TrainConfig:
     # with torch's default uniform init the biases drown it, so the heads start nearly blind
     # to the input and learn slowly) or "torch" (each layer's own default).
     init: str = "kaiming"
+    # Warm start: a checkpoint of the same network whose weights replace the initial ones
+    # (optimizer and learning-rate plan start afresh); "" = none. Its sha256 goes to the log.
+    init_from: str = ""
     threads: int = 0  # torch intra-op threads per process; 0 = cores / processes
     workers: int = 1  # DataLoader worker processes that decompress shards ahead of the step
     # GB of decompressed shards each process keeps, sparse, for the next epochs (train.data;

@@ -310,6 +310,9 @@ class Trainer:
         self._setup_data()
         torch.manual_seed(cfg.seed)  # the initial weights are part of the seeded run
         self.model = init_weights(TTCNet(model_config(cfg, self.profile)), cfg.init)
+        self.init_sha256: str | None = None
+        if cfg.init_from:
+            self._warm_start(cfg.init_from)
         self.model.to(self.device)
         self.tau_unit_s = self.model.config.tau_scale_s
         self.opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr,
@@ -376,6 +379,7 @@ class Trainer:
             "examples": {"train": len(self.train_set), "val": len(self.val_set)},
             "world_size": self.dist.world, "device": str(self.device),
             "torch": torch.__version__, "command": list(self.command),
+            "init_sha256": self.init_sha256,
         }
 
     def _meta(self, epoch: int) -> dict[str, Any]:
@@ -385,6 +389,21 @@ class Trainer:
                                       "examples", "world_size", "device", "torch", "command")},
                 "epoch": epoch + 1, "validation": {k: v for k, v in row.items()
                                                if k.startswith("val")}}
+
+    def _warm_start(self, path: str) -> None:
+        from edge_ttc.train.checkpoint import load_checkpoint
+
+        ckpt = load_checkpoint(path)
+        mine, theirs = self.model.config.to_dict(), ckpt.config.to_dict()
+        # the ensemble is how a network is read out, not part of its weights
+        diff = sorted(k for k in mine if k != "ensemble" and mine[k] != theirs.get(k))
+        if diff:
+            raise TrainError(f"{path}: a different network than this run builds "
+                             f"({', '.join(diff)} differ); it cannot start this run")
+        self.model.load_state_dict(ckpt.model.state_dict())
+        self.init_sha256 = ckpt.sha256
+        if self.dist.main:
+            print(f"train: warm start from {path} (sha256 {ckpt.sha256[:12]})", file=self.log)
 
     # -- resume ----------------------------------------------------------------------------
     def _resume(self) -> None:
