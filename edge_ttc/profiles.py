@@ -33,6 +33,7 @@ from edge_ttc.typed import build, plain
 from edge_ttc.typed import parse_override as parse_override  # the `--set` syntax of profiles
 
 REPRESENTATIONS = ("exp", "bins477")
+TAU_FILTERS = ("none", "kalman")
 CHANNEL_ORDERS = ("polarity-major",)
 MAX_LAZY_GROWTH = 60  # e^60 ≈ 1e26: event weights within one readout window stay in float32
 BLOCK = 4  # the filter state groups 4 neighbouring pixels of a row (see filterbank.kernel)
@@ -163,8 +164,24 @@ class SmootherConfig:
     # How a bin is read from a distribution, the network's or the posterior (edge_ttc.decode):
     # "min_risk", the bin of least expected metric cost, or "argmax", the most probable one.
     decision: str = "min_risk"
+    # τ fused over readouts (edge_ttc.runtime.smoother.tau_update): between readouts the true
+    # τ falls by exactly the readout period, so each network τ is a measurement of one track
+    # τ(t) = T − t. "kalman" fuses them (and the alert policy reads the fused τ), "none" reads
+    # each readout's own.
+    tau_filter: str = "none"
+    tau_rel_std: float = 0.2  # the network's τ error, as a fraction of τ (its measurement std)
+    tau_process: float = 0.05  # track drift, s per √s: how fast a settled estimate may move
+    tau_gate: float = 3.0  # a τ this many std from the track is an outlier, not a measurement
+    tau_floor_s: float = 0.005  # measurement std never below tau_rel_std × this
 
     def __post_init__(self) -> None:
+        if self.tau_filter not in TAU_FILTERS:
+            raise ConfigError(f"smoother tau_filter must be one of {list(TAU_FILTERS)}, "
+                              f"got {self.tau_filter!r}")
+        if not (0 < self.tau_rel_std <= 10 and 0 <= self.tau_process <= 10
+                and 0 < self.tau_gate <= 100 and 0 < self.tau_floor_s <= 1):
+            raise ConfigError("smoother: need tau_rel_std in (0, 10], tau_process in [0, 10], "
+                              "tau_gate in (0, 100], tau_floor_s in (0, 1]")
         if self.decision not in DECISIONS:
             raise ConfigError(f"smoother decision must be one of {list(DECISIONS)}, "
                               f"got {self.decision!r}")

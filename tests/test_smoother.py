@@ -72,3 +72,70 @@ def test_streaming_equals_offline():
 def test_config_validation(kw):
     with pytest.raises(ConfigError):
         SmootherConfig(**kw)
+
+
+# -- the τ track -------------------------------------------------------------------------------
+def _noisy_flight(rng, n=60, period_us=1000, t_impact_s=0.07, rel=0.2):
+    t_us = np.arange(n) * period_us + 10_000
+    tau = t_impact_s - t_us * 1e-6
+    return t_us, tau, tau * (1.0 + rel * rng.standard_normal(n))
+
+
+def test_the_tau_track_beats_each_readout_on_a_noisy_flight():
+    from edge_ttc.runtime.smoother import fuse_tau
+
+    rng = np.random.default_rng(3)
+    cfg = SmootherConfig(tau_filter="kalman", tau_rel_std=0.2, tau_process=0.0)
+    raw_err, fused_err = [], []
+    for _ in range(50):
+        t_us, tau, z = _noisy_flight(rng)
+        fused = fuse_tau(z, t_us, cfg)
+        raw_err.append(np.abs(z - tau)[20:] / tau[20:])
+        fused_err.append(np.abs(fused - tau)[20:] / tau[20:])
+    assert np.median(np.concatenate(fused_err)) < 0.5 * np.median(np.concatenate(raw_err))
+
+
+def test_a_noise_free_track_follows_the_exact_dynamic():
+    from edge_ttc.runtime.smoother import fuse_tau
+
+    t_us = np.arange(0, 30_000, 1000)
+    tau = 0.04 - t_us * 1e-6
+    fused = fuse_tau(tau, t_us, SmootherConfig(tau_filter="kalman"))
+    np.testing.assert_allclose(fused, tau, atol=1e-12)
+
+
+def test_the_tau_track_skips_outliers_and_restarts_after_a_run_of_them():
+    from edge_ttc.runtime.smoother import MAX_REJECTS, fuse_tau
+
+    t_us = np.arange(0, 40_000, 1000)
+    tau = 0.05 - t_us * 1e-6
+    z = tau.copy()
+    z[10] = 1.0  # one wild readout: ignored
+    fused = fuse_tau(z, t_us, SmootherConfig(tau_filter="kalman", tau_rel_std=0.05))
+    assert abs(fused[10] - tau[10]) < 1e-9
+    jump = tau.copy()
+    jump[20:] += 0.02  # the track is wrong from here on (another throw): restart
+    fused = fuse_tau(jump, t_us, SmootherConfig(tau_filter="kalman", tau_rel_std=0.05))
+    assert abs(fused[20 + MAX_REJECTS - 1] - jump[20 + MAX_REJECTS - 1]) < 1e-9
+    assert np.all(fused >= 0)
+
+
+def test_streaming_tau_equals_offline_and_resets_with_the_smoother():
+    from edge_ttc.runtime.smoother import fuse_tau
+
+    rng = np.random.default_rng(5)
+    t_us, _, z = _noisy_flight(rng, n=30)
+    cfg = SmootherConfig(tau_filter="kalman", tau_rel_std=0.2, tau_process=0.05)
+    s = BayesSmoother(4, 12, cfg)
+    resets = np.zeros(30, bool)
+    resets[[0, 17]] = True
+    streamed = []
+    for k in range(30):
+        if resets[k]:
+            s.reset()
+        streamed.append(s.update_tau(float(z[k]), int(t_us[k])))
+    np.testing.assert_array_equal(streamed, fuse_tau(z, t_us, cfg, resets))
+    off = BayesSmoother(4, 12, SmootherConfig(tau_filter="none"))
+    assert off.update_tau(0.123, 5) == 0.123  # off: each readout's own τ
+    with pytest.raises(ConfigError, match="tau_filter"):
+        SmootherConfig(tau_filter="ewma")

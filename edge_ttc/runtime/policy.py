@@ -104,7 +104,8 @@ class AlertPolicy:
         self.active = False
         self.track = 0
         self.last_alert_us = -(1 << 62)
-        self.tau_s = math.nan
+        self.tau_s = math.nan  # what the alert says: the fused τ when the smoother fuses it
+        self.tau_raw_s = math.nan  # the network's own at the same readout
         self.r_bin = self.theta_bin = 0
         self.r_conf = self.theta_conf = 0.0
         self.x_mm = self.y_mm = 0.0
@@ -129,7 +130,8 @@ class AlertPolicy:
         post_r, post_t = sm.update(p_r, p_theta)
         r, cr = decide_one(post_r, self.r_cost, self.min_risk)
         th, ct = decide_one(post_t, self.theta_cost, self.min_risk)
-        self.tau_s, self.r_bin, self.theta_bin = float(tau_s), int(r), int(th)
+        self.tau_raw_s = float(tau_s)
+        self.tau_s, self.r_bin, self.theta_bin = sm.update_tau(tau_s, t_us), int(r), int(th)
         self.r_conf, self.theta_conf = float(cr), float(ct)
         conf = min(self.r_conf, self.theta_conf)
         cfg = self.cfg
@@ -160,7 +162,8 @@ class AlertLog:
     """Preallocated columns of the ALERTs sent, for ``--alerts`` JSON lines (a ring)."""
 
     FIELDS = (("step", np.int64), ("t_us", np.int64), ("wall_ns", np.int64),
-              ("tau_s", np.float64), ("tau_100us", np.int64), ("r_bin", np.int64),
+              ("tau_s", np.float64), ("tau_raw_s", np.float64), ("tau_100us", np.int64),
+              ("r_bin", np.int64),
               ("theta_bin", np.int64), ("r_conf", np.float64), ("theta_conf", np.float64),
               ("impact_x_mm", np.float64), ("impact_y_mm", np.float64), ("flags", np.int64))
 
@@ -177,6 +180,7 @@ class AlertLog:
         c["t_us"][i] = t_us
         c["wall_ns"][i] = wall_ns
         c["tau_s"][i] = p.tau_s
+        c["tau_raw_s"][i] = p.tau_raw_s
         c["tau_100us"][i] = tau_100us
         c["r_bin"][i] = p.r_bin
         c["theta_bin"][i] = p.theta_bin
@@ -195,6 +199,7 @@ class AlertLog:
             rec = {name: self.cols[name][i].item() for name, _ in self.FIELDS}
             rec.pop("wall_ns")
             rec["tau_s"] = round(rec["tau_s"], 6)
+            rec["tau_raw_s"] = round(rec["tau_raw_s"], 6)
             rec["r_conf"] = round(rec["r_conf"], 4)
             rec["theta_conf"] = round(rec["theta_conf"], 4)
             rec["impact_x_mm"] = round(rec["impact_x_mm"], 1)

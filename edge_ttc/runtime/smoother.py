@@ -22,8 +22,68 @@ import numpy as np
 # The settings are a profile section ([smoother]); defined with the other sections.
 from edge_ttc.profiles import SmootherConfig
 
-__all__ = ["BayesSmoother", "SmootherConfig", "bayes_update", "reachable_confidence",
-           "smooth_sequence"]
+__all__ = ["BayesSmoother", "SmootherConfig", "bayes_update", "fuse_tau", "reachable_confidence",
+           "smooth_sequence", "tau_update"]
+
+# tau_update's state: track τ (s), its variance (s²), consecutive outliers, time of the last
+# update (µs; NaN: no track)
+TAU, VAR, REJECTS, LAST_US = 0, 1, 2, 3
+MAX_REJECTS = 3  # this many outliers in a row: the track is wrong, start a new one
+
+
+@nb.njit(cache=True, nogil=True)
+def tau_update(state, tau_s, t_us, rel_std, process, gate, floor_s):
+    """One readout's τ into the track, in place on ``state`` (float64[4]). Returns the
+    track's τ now (never below 0).
+
+    A 1-D Kalman filter whose dynamic is exact: between readouts the true τ falls by the
+    time elapsed. The measurement std is ``rel_std`` × τ (the network's error is relative; τ
+    is the track's prediction, not the measurement, whose own size would weigh low readings
+    up), the track drifts by ``process`` s/√s, and a measurement more than ``gate`` std away
+    is an outlier, skipped unless ``MAX_REJECTS`` come in a row (then the track restarts).
+    """
+    if not np.isfinite(tau_s):
+        return max(state[TAU], 0.0)
+    if not np.isfinite(state[LAST_US]):
+        sigma = rel_std * max(tau_s, floor_s)
+        state[TAU], state[VAR], state[REJECTS], state[LAST_US] = tau_s, sigma * sigma, 0.0, t_us
+        return max(tau_s, 0.0)
+    dt = max(t_us - state[LAST_US], 0.0) * 1e-6
+    state[TAU] -= dt
+    state[VAR] += process * process * dt
+    state[LAST_US] = t_us
+    sigma = rel_std * max(state[TAU], floor_s)
+    innov = tau_s - state[TAU]
+    s = state[VAR] + sigma * sigma
+    if innov * innov > gate * gate * s:
+        state[REJECTS] += 1.0
+        if state[REJECTS] >= MAX_REJECTS:
+            fresh = rel_std * max(tau_s, floor_s)
+            state[TAU], state[VAR], state[REJECTS] = tau_s, fresh * fresh, 0.0
+        return max(state[TAU], 0.0)
+    k = state[VAR] / s
+    state[TAU] += k * innov
+    state[VAR] *= 1.0 - k
+    state[REJECTS] = 0.0
+    return max(state[TAU], 0.0)
+
+
+def new_tau_state() -> np.ndarray:
+    return np.array([np.nan, np.nan, 0.0, np.nan])
+
+
+def fuse_tau(tau_hat: np.ndarray, t_us: np.ndarray, config: SmootherConfig,
+             resets: np.ndarray | None = None) -> np.ndarray:
+    """The fused τ after each of N readouts (offline form of ``BayesSmoother.update_tau``)."""
+    out = np.empty(len(tau_hat))
+    state = new_tau_state()
+    c = config
+    for k in range(out.size):
+        if resets is not None and resets[k]:
+            state = new_tau_state()
+        out[k] = tau_update(state, float(tau_hat[k]), float(t_us[k]), c.tau_rel_std,
+                            c.tau_process, c.tau_gate, c.tau_floor_s)
+    return out
 
 
 @nb.njit(cache=True, nogil=True)
@@ -73,11 +133,13 @@ class BayesSmoother:
         self.post_theta = np.full(n_theta, 1.0 / n_theta)
         self.updates = 0
         self.resets = 0
+        self.tau_state = new_tau_state()
 
     def reset(self) -> None:
         """Forget everything (the object was lost, or a new throw begins)."""
         self.post_r.fill(1.0 / self.post_r.size)
         self.post_theta.fill(1.0 / self.post_theta.size)
+        self.tau_state[:] = new_tau_state()
         if self.updates:
             self.resets += 1
         self.updates = 0
@@ -89,8 +151,17 @@ class BayesSmoother:
         self.updates += 1
         return self.post_r, self.post_theta
 
+    def update_tau(self, tau_s: float, t_us: int) -> float:
+        """The network's τ at readout ``t_us`` into the τ track; the τ to act on: the
+        track's with ``tau_filter = "kalman"``, else the readout's own."""
+        c = self.config
+        fused = tau_update(self.tau_state, tau_s, float(t_us), c.tau_rel_std, c.tau_process,
+                           c.tau_gate, c.tau_floor_s)
+        return fused if c.tau_filter == "kalman" else tau_s
+
     def state(self) -> dict:
         return {
+            "tau_track_s": round(float(self.tau_state[TAU]), 6),
             "updates": self.updates,
             "resets": self.resets,
             "posterior_r": self.post_r.round(6).tolist(),

@@ -52,6 +52,8 @@ def run(args) -> int:
         if "smoother_fit" in report:
             best = report["smoother_fit"]["best"]
             print(f"best smoother on these recordings: forgetting {best['forgetting']}, "
-                  f"likelihood_power {best['likelihood_power']}")
+                  f"likelihood_power {best['likelihood_power']}; tau_filter "
+                  f"{best['tau_filter']} (tau_rel_std {best['tau_rel_std']}, tau_process "
+                  f"{best['tau_process']})")
     print(f"eval: wrote {args.report}", file=sys.stderr)
     return 0

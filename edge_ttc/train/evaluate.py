@@ -198,6 +198,7 @@ class Scored:
     post_theta: np.ndarray
     base: B.BaselineTrack
     in_view: np.ndarray
+    tau_fused: np.ndarray  # the smoother's τ track after each readout (runtime.smoother)
 
 
 def list_recordings(folder) -> list[Path]:
@@ -220,7 +221,7 @@ def score_recording(rec: Path, profile, predict, smoother_cfg,
     from edge_ttc.events import read_events
     from edge_ttc.filterbank import render
     from edge_ttc.labels import crop_region, labels_at, load_truth, readout_times
-    from edge_ttc.runtime.smoother import smooth_sequence
+    from edge_ttc.runtime.smoother import fuse_tau, smooth_sequence
 
     timing = timing if timing is not None else {}
     t0 = time.perf_counter()
@@ -239,6 +240,8 @@ def score_recording(rec: Path, profile, predict, smoother_cfg,
     resets = np.zeros(t_us.size, bool)
     resets[0] = True
     post_r, post_theta = smooth_sequence(p_r, p_theta, smoother_cfg, resets)
+    tau_hat = np.asarray(tau_hat, np.float64)
+    tau_fused = fuse_tau(tau_hat, t_us, smoother_cfg, resets)
     meta = truth.meta
     base = B.track(events, t_us, meta["camera"], float(meta["object"]["diameter_m"]),
                    profile.filterbank.readout_period_us, baseline_cfg,
@@ -247,8 +250,7 @@ def score_recording(rec: Path, profile, predict, smoother_cfg,
     for key, dt in (("render_s", t1 - t0), ("model_s", t2 - t1), ("baseline_s", t3 - t2)):
         timing[key] = timing.get(key, 0.0) + dt
     return Scored(rec.name, t_us, lab["tau_s"], lab["r_bin"], lab["theta_bin"],
-                  np.asarray(tau_hat, np.float64), p_r, p_theta, post_r, post_theta, base,
-                  lab["in_view"])
+                  tau_hat, p_r, p_theta, post_r, post_theta, base, lab["in_view"], tau_fused)
 
 
 # -- the report ------------------------------------------------------------------------------
@@ -333,7 +335,9 @@ def build_report(scored: list[Scored], profile, smoother_cfg) -> dict[str, Any]:
     windows = windows_for(profile.name, intervals)
 
     cnn = _metrics(tau, tau_hat, r, r_hat, th, th_hat, intervals)
-    smoothed = _metrics(tau, None, r, sr_hat, th, sth_hat, intervals)
+    tau_fused = _cat(scored, "tau_fused")
+    smoothed = _metrics(tau, tau_fused, r, sr_hat, th, sth_hat, intervals)
+    smoothed["tau_filter"] = smoother_cfg.tau_filter
     smoothed["windows"] = smoothed_windows(scored, windows, decision)
     smoothed["config"] = _plain_cfg(smoother_cfg)
     smoothed["description"] = ("posterior_t ∝ ((1−ε)·posterior_{t−1} + ε·uniform) · p_t^β, "
@@ -377,12 +381,12 @@ def build_report(scored: list[Scored], profile, smoother_cfg) -> dict[str, Any]:
         "decision": decision,
         "argmax": _argmax_block(scored, tau, r, th),
         "uncertainty": _uncertainty(scored, (tau, r, th), (tau_hat, r_hat, th_hat),
-                                    (sr_hat, sth_hat), (b_tau, b_r, b_th)),
+                                    (tau_fused, sr_hat, sth_hat), (b_tau, b_r, b_th)),
         "paper": paper,
         "checks": {
             "beats_paper": {k: bool(cnn[k] < paper[k]) for k in METRIC_KEYS},
             "smoothed_better_than_raw": {
-                k: bool(smoothed[k] < cnn[k]) for k in ("theta_err_deg", "r_err_mm")},
+                k: bool(smoothed[k] < cnn[k]) for k in METRIC_KEYS},
             "cnn_better_than_baseline": {k: bool(cnn[k] < base[k]) for k in METRIC_KEYS},
         },
         "in_view_only": _in_view_block(_cat(scored, "in_view"), (tau, r, th),
@@ -429,10 +433,9 @@ def _uncertainty(scored: list[Scored], truth, cnn, smoothed, base) -> dict[str, 
         return out
 
     errs = {**errors("cnn", cnn), **errors("baseline", base),
-            **errors("smoothed", (None, *smoothed))}
+            **errors("smoothed", smoothed)}
     pairs = {f"cnn-baseline.{k}": (f"cnn.{k}", f"baseline.{k}") for k in METRIC_KEYS}
-    pairs.update({f"smoothed-cnn.{k}": (f"smoothed.{k}", f"cnn.{k}")
-                  for k in ("theta_err_deg", "r_err_mm")})
+    pairs.update({f"smoothed-cnn.{k}": (f"smoothed.{k}", f"cnn.{k}") for k in METRIC_KEYS})
     return bootstrap(errs, [s.t_us.size for s in scored], pairs)
 
 
@@ -460,6 +463,45 @@ def _per_recording(s: Scored, decision: str) -> dict[str, Any]:
 # The grid ``fit_smoother`` searches: forgetting ε and likelihood power β (temperature).
 FIT_FORGETTING = (0.0, 0.02, 0.05, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0)
 FIT_POWER = (0.1, 0.2, 0.35, 0.5, 0.75, 1.0)
+# ... and for the τ track: the measurement's relative std and the track's drift (s/√s)
+FIT_TAU_REL_STD = (0.05, 0.1, 0.2, 0.3, 0.5)
+FIT_TAU_PROCESS = (0.0, 0.01, 0.03, 0.1, 0.3, 1.0)
+
+
+def refuse_tau(scored: list[Scored], cfg) -> None:
+    """Recompute every recording's τ track with another smoother configuration."""
+    from edge_ttc.runtime.smoother import fuse_tau
+
+    for s in scored:
+        resets = np.zeros(s.t_us.size, bool)
+        resets[0] = True
+        s.tau_fused = fuse_tau(s.tau_hat, s.t_us, cfg, resets)
+
+
+def fit_tau(scored: list[Scored], base_cfg) -> dict[str, Any]:
+    """Grid search of the τ track's (rel_std, process) for the lowest median τ error over
+    every readout; the filter is switched on only if it beats each readout's own τ there.
+    Leaves the scored tracks as the chosen setting makes them."""
+    import dataclasses
+
+    tau, raw = _cat(scored, "tau"), _cat(scored, "tau_hat")
+    raw_pct = float(np.median(100.0 * np.abs(raw - tau) / tau))
+    rows = []
+    for rel in FIT_TAU_REL_STD:
+        for q in FIT_TAU_PROCESS:
+            cfg = dataclasses.replace(base_cfg, tau_rel_std=rel, tau_process=q)
+            refuse_tau(scored, cfg)
+            fused = _cat(scored, "tau_fused")
+            rows.append({"tau_rel_std": rel, "tau_process": q,
+                         "ttc_median_pct": float(np.median(100.0 * np.abs(fused - tau) / tau))})
+    best = min(rows, key=lambda row: row["ttc_median_pct"])
+    on = best["ttc_median_pct"] < raw_pct
+    cfg = dataclasses.replace(base_cfg, tau_rel_std=best["tau_rel_std"],
+                              tau_process=best["tau_process"],
+                              tau_filter="kalman" if on else "none")
+    refuse_tau(scored, cfg)
+    return {"best": {k: getattr(cfg, k) for k in ("tau_filter", "tau_rel_std", "tau_process")},
+            "raw_ttc_median_pct": raw_pct, "grid": rows}
 
 
 def with_smoother_overrides(cfg, items: list[str]):
@@ -476,7 +518,7 @@ def with_smoother_overrides(cfg, items: list[str]):
         key = key.removeprefix("smoother.")
         if key not in known:
             raise ConfigError(f"unknown smoother key {key!r}; known: {sorted(known)}")
-        if key == "decision":
+        if key in ("decision", "tau_filter"):
             changes[key] = str(value)
             continue
         if isinstance(value, bool) or not isinstance(value, int | float):
@@ -538,7 +580,9 @@ def fit_smoother(scored: list[Scored], profile, base_cfg) -> dict[str, Any]:
     cfg = dataclasses.replace(base_cfg, forgetting=best["forgetting"],
                               likelihood_power=best["likelihood_power"])
     resmooth(scored, cfg)
-    return {"best": dataclasses.asdict(cfg), "grid": rows,
+    tau_fit = fit_tau(scored, cfg)
+    cfg = dataclasses.replace(cfg, **tau_fit["best"])
+    return {"best": dataclasses.asdict(cfg), "grid": rows, "tau": tau_fit,
             "raw": {k: core_metrics(r, None, r, _bins(scored, "p_r", cfg.decision), th,
                                     _bins(scored, "p_theta", cfg.decision))[k]
                     for k in ("theta_err_deg", "r_err_mm")}}
@@ -605,6 +649,12 @@ def write_report(report: dict[str, Any], path: str | os.PathLike) -> None:
     os.replace(tmp, p)
 
 
+def _fused_tau(smoothed: dict) -> str:
+    """The smoothed row's τ: the τ track's (reports older than it have none)."""
+    value = smoothed.get("ttc_median_pct")
+    return "–" if value is None else f"{value:.2f}"
+
+
 def format_tables(report: dict[str, Any]) -> str:
     """The report's headline tables as Markdown (what RESULTS.md shows)."""
     paper = report["paper"]
@@ -619,21 +669,23 @@ def format_tables(report: dict[str, Any]) -> str:
         f"{paper['r_err_mm']:.2f} |",
         f"| CNN | {report['ttc_median_pct']:.2f} | {report['theta_err_deg']:.2f} | "
         f"{report['r_err_mm']:.2f} |",
-        f"| CNN + smoother | – | {sm['theta_err_deg']:.2f} | {sm['r_err_mm']:.2f} |",
+        f"| CNN + smoother | {_fused_tau(sm)} | {sm['theta_err_deg']:.2f} "
+        f"| {sm['r_err_mm']:.2f} |",
         f"| looming baseline | {b['ttc_median_pct']:.2f} | {b['theta_err_deg']:.2f} | "
         f"{b['r_err_mm']:.2f} |",
         *_interval_rows(report.get("uncertainty")),
         "",
-        "| τ interval | readouts | CNN τ % | CNN θ ° | CNN R mm | smoothed θ ° | smoothed R mm "
-        "| baseline τ % | baseline θ ° | baseline R mm |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| τ interval | readouts | CNN τ % | CNN θ ° | CNN R mm | smoothed τ % | smoothed θ ° "
+        "| smoothed R mm | baseline τ % | baseline θ ° | baseline R mm |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c, s, bb in zip(report["by_ttc_interval"], sm["by_ttc_interval"],
                         b["by_ttc_interval"], strict=True):
         lines.append(f"| {c['interval']} | {c['n']} | {c['ttc_median_pct']:.2f} | "
-                     f"{c['theta_err_deg']:.2f} | {c['r_err_mm']:.2f} | {s['theta_err_deg']:.2f} "
-                     f"| {s['r_err_mm']:.2f} | {bb['ttc_median_pct']:.2f} | "
-                     f"{bb['theta_err_deg']:.2f} | {bb['r_err_mm']:.2f} |")
+                     f"{c['theta_err_deg']:.2f} | {c['r_err_mm']:.2f} | {_fused_tau(s)} | "
+                     f"{s['theta_err_deg']:.2f} | {s['r_err_mm']:.2f} | "
+                     f"{bb['ttc_median_pct']:.2f} | {bb['theta_err_deg']:.2f} | "
+                     f"{bb['r_err_mm']:.2f} |")
     lines += ["", "| smoother window | recordings | θ ° raw, window mean | θ ° raw at end | "
                   "θ ° smoothed | R mm raw, window mean | R mm raw at end | R mm smoothed |",
               "|---|---|---|---|---|---|---|---|"]
@@ -644,7 +696,10 @@ def format_tables(report: dict[str, Any]) -> str:
                      f"{w['raw_r_err_mm']:.2f} | {w['r_err_mm']:.2f} |")
     cfg = sm["config"]
     lines += ["", f"smoother: forgetting {cfg.get('forgetting')}, likelihood power "
-                  f"{cfg.get('likelihood_power')}, floor {cfg.get('floor')}"]
+                  f"{cfg.get('likelihood_power')}, floor {cfg.get('floor')}; τ track "
+                  f"(Kalman, exact τ(t) = T − t dynamic): relative std "
+                  f"{cfg.get('tau_rel_std')}, drift {cfg.get('tau_process')} s/√s, the alerts "
+                  f"read {'it' if cfg.get('tau_filter') == 'kalman' else 'the raw τ'}"]
     iv = report.get("in_view_only") or {}
     if iv.get("n") and "outside" in iv:
         ivb = iv["baseline"]
