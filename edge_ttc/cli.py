@@ -28,6 +28,7 @@ COMMANDS: dict[str, str] = {
     "train": "edge_ttc.train.cli_train",
     "eval": "edge_ttc.train.cli_eval",
     "ablate": "edge_ttc.train.cli_ablate",
+    "robustness": "edge_ttc.train.cli_robustness",
     "export": "export.cli",
     "run": "edge_ttc.runtime.cmd_run",
     "profile": "edge_ttc.runtime.cmd_profile",

@@ -196,7 +196,7 @@ class Scored:
     p_theta: np.ndarray
     post_r: np.ndarray
     post_theta: np.ndarray
-    base: B.BaselineTrack
+    base: B.BaselineTrack | None  # None: scored without the baseline
     in_view: np.ndarray
     tau_fused: np.ndarray  # the smoother's τ track after each readout (runtime.smoother)
 
@@ -217,7 +217,10 @@ def list_recordings(folder) -> list[Path]:
 
 
 def score_recording(rec: Path, profile, predict, smoother_cfg,
-                    baseline_cfg: B.BaselineConfig | None = None, timing=None) -> Scored:
+                    baseline_cfg: B.BaselineConfig | None = None, timing=None,
+                    baseline: bool = True) -> Scored:
+    """One recording's readouts through the model, the smoother and (``baseline``) the
+    looming baseline, with their labels."""
     from edge_ttc.events import read_events
     from edge_ttc.filterbank import render
     from edge_ttc.labels import crop_region, labels_at, load_truth, readout_times
@@ -245,7 +248,7 @@ def score_recording(rec: Path, profile, predict, smoother_cfg,
     meta = truth.meta
     base = B.track(events, t_us, meta["camera"], float(meta["object"]["diameter_m"]),
                    profile.filterbank.readout_period_us, baseline_cfg,
-                   region=crop_region(profile))
+                   region=crop_region(profile)) if baseline else None
     t3 = time.perf_counter()
     for key, dt in (("render_s", t1 - t0), ("model_s", t2 - t1), ("baseline_s", t3 - t2)):
         timing[key] = timing.get(key, 0.0) + dt
