@@ -215,3 +215,18 @@ class _Null:
 
     def isatty(self):
         return False
+
+
+def test_a_warm_start_begins_from_the_checkpoint_and_refuses_another_network(tmp_path):
+    from edge_ttc.train.loop import Trainer, TrainError
+
+    ckpt = load_checkpoint(U.quick_model())
+    cfg = C.apply_overrides(C.preset("quick"), [f"init_from={U.quick_model()}"])
+    trainer = Trainer(U.dataset(), tmp_path / "warm.pt", None, cfg)
+    mine, theirs = trainer.model.state_dict(), ckpt.model.state_dict()
+    assert all(torch.equal(mine[k], theirs[k]) for k in theirs)
+    assert trainer._header()["init_sha256"] == ckpt.sha256
+    other = C.apply_overrides(C.preset("quick"), [f"init_from={U.quick_model()}",
+                                                   "model.hidden=8"])
+    with pytest.raises(TrainError, match="different network"):
+        Trainer(U.dataset(), tmp_path / "other.pt", None, other)
