@@ -1,4 +1,4 @@
-"""The polar impact grid of DESIGN.md §1: θ in 12 bins of 30°, R in 4 bins.
+"""The polar impact grid of docs/design.md §1: θ in 12 bins of 30°, R in 4 bins.
 
 θ = atan2(Y, X) in [0°, 360°), 0° along camera +X, counter-clockwise towards +Y (in image terms
 +Y points down, so on a displayed image θ turns clockwise). R = hypot(X, Y).

@@ -8,7 +8,7 @@ rotation about the optical axis and a small parallax-correct shift each, aimed s
 4 × 12 (R, θ) cells fill evenly), the test recordings ``test_augment`` copies of their own.
 Every variant's events go through the one filterbank kernel (``filterbank.FilterBank``, the
 runtime's class), so the tensor of an unaugmented example is byte for byte what the runtime
-makes of the same recording (DESIGN.md §2).
+makes of the same recording (docs/design.md §3).
 
 Which readouts: every readout boundary b with t_first_event < b < T_impact, i.e. from the
 object's first events to the impact (``labels.readout_times``). Each flight then gives τ evenly
@@ -17,7 +17,7 @@ shortest flight, thinning out to the longest), the late readouts after the objec
 the view included (flagged ``in_view`` False, as the paper's evaluation keeps them).
 ``readout_stride`` keeps every k-th of them.
 
-Layout (CONTRACTS.md)::
+Layout::
 
     DATA/plan.json                 arguments, split, every variant, the shard assignment
     DATA/shards/<split>-<k>.npz    x uint8 (n, C, H, W) and the labels of n examples

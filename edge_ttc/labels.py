@@ -2,8 +2,8 @@
 
 The truth of a recording is its trajectory (``trajectory.csv``: the object centre in the camera
 frame, motion-capture style) and its ``recording.json`` (intrinsics, object size). The impact is
-where the sampled trajectory crosses Z = 0 (DESIGN.md §4), interpolated linearly between samples,
-so a recording written by any rig, simulated or not, gets its labels the same way.
+where the sampled trajectory crosses Z = 0 (docs/design.md §5), interpolated linearly between
+samples, so a recording written by any rig, simulated or not, gets its labels the same way.
 
     truth = load_truth("recordings/dart_00003")
     lab = labels_at(truth, t_us, "dart")      # or labels_at("recordings/dart_00003", ...)

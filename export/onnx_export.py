@@ -1,4 +1,4 @@
-"""Checkpoint -> ONNX with its contract (DESIGN.md §6).
+"""Checkpoint -> ONNX with its contract (docs/design.md §9.2).
 
 The graph is built in two parts. The body (everything after the first pool) is traced by
 ``torch.onnx.export``. The stem is written by hand as integer ONNX nodes the tracer cannot

@@ -4,7 +4,7 @@ The link opens the pty's slave by path through a symlink, as it would open
 /dev/serial/by-id/... for a USB adapter; the listener reads the master end. "Unplugging" is
 closing the master and removing the symlink; "plugging back in" is a new pty behind the same
 symlink. Listeners run in their own processes: a reader thread in this process would see GIL
-delays of 4-60 ms (shared/notes/measured-limits.md).
+delays of 4-60 ms (measured on a 2-core VM).
 """
 
 from __future__ import annotations

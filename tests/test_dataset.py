@@ -104,7 +104,7 @@ def test_shards_hold_the_contract_arrays(data):
 
 
 def test_unaugmented_tensors_are_the_runtimes_byte_for_byte(data, recordings):
-    """The one rule of DESIGN.md §2: training tensors == render() of the same events."""
+    """The one rule of docs/design.md §3: training tensors == render() of the same events."""
     reader = open_dataset(data)
     for split in ("train", "test"):
         for path in reader.shards(split):

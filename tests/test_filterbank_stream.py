@@ -1,4 +1,4 @@
-"""Streaming FilterBank == render(), byte for byte: the training/runtime rule of DESIGN.md §2."""
+"""Streaming FilterBank == render(), byte for byte: the one rule of docs/design.md §3."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The runtime's readouts are the training tensors, byte for byte (DESIGN.md §2).
+"""The runtime's readouts are the training tensors, byte for byte (docs/design.md §3).
 
 The loop's readouts (fast replay; paced replay with the early readout and late-block
 requantisation; with shed readouts) are compared with ``filterbank.render`` on the very events

@@ -1,4 +1,5 @@
-"""The polar grid of DESIGN.md: θ 12 bins of 30° from +X counter-clockwise, R {0,60,91,121,∞} mm."""
+"""The polar grid (docs/design.md §1): θ 12 bins of 30° from +X counter-clockwise,
+R {0,60,91,121,∞} mm."""
 
 import numpy as np
 import pytest

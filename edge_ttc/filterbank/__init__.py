@@ -1,6 +1,6 @@
 """The exponential filterbank: events -> uint8 (C, H, W) tensors, the network's input.
 
-Per pixel and polarity, filters y[n] = α·y[n-1] + (1-α)·x[n] on 200 µs steps (DESIGN.md §1),
+Per pixel and polarity, filters y[n] = α·y[n-1] + (1-α)·x[n] on 200 µs steps (docs/design.md §6),
 read out every 1 ms (dart) / 3 ms (ball), downscaled (the profiles: 4x4 sensor pixels per cell)
 and centre-cropped, quantised to uint8.
 One numba kernel (``kernel``) serves both paths:

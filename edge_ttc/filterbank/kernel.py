@@ -2,7 +2,7 @@
 
 Both the offline ``render()`` (training data) and the streaming ``FilterBank`` (runtime) drive
 these two functions, ``ingest`` and ``readout``, over the same state, which is why their tensors
-are byte-identical (DESIGN.md §2).
+are byte-identical (docs/design.md §3).
 
 Exact lazy decay. Each channel c keeps a reference step r_c. An event at step j adds
 ``(1-α)·α^-(j-r_c)`` to S and the filter value after step n is ``y[n] = α^(n-r_c)·S``; no pass

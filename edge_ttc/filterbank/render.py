@@ -2,7 +2,7 @@
 
 It drives a ``FilterBank`` (the runtime's class, the same numba kernel) with every event at once
 and writes each readout straight into one preallocated output array, so the training tensors are
-the runtime's tensors byte for byte (DESIGN.md §2) without a copy per readout.
+the runtime's tensors byte for byte (docs/design.md §3) without a copy per readout.
 """
 
 from __future__ import annotations

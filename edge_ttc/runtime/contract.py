@@ -1,4 +1,4 @@
-"""The model file contract (DESIGN.md §6): what an ONNX model promises about its input.
+"""The model file contract (docs/design.md §9.2): what an ONNX model promises about its input.
 
 ``model.onnx`` carries a JSON document under the ``metadata_props`` key ``edge_ttc.contract``:
 the profile name, every filterbank parameter, the sensor geometry, the bin edges, the input

@@ -1,6 +1,6 @@
 """The rig simulator: ball drops and dart shots as DVS recordings with exact ground truth.
 
-Stands in for the paper's DVS + VICON rig (DESIGN.md §5). Modules follow the data:
+Stands in for the paper's DVS + VICON rig (docs/design.md §7). Modules follow the data:
 ``trajectory`` (physics) -> ``scene`` (what one recording contains) -> ``render`` (anti-aliased
 silhouettes, static background) -> ``pixel`` (DVS pixel model, noise) -> ``recording`` (the
 folder format and sets). ``config`` holds every knob.

@@ -114,7 +114,7 @@ def windows_for(profile_name: str, intervals: Sequence[tuple[float, float]]) -> 
     return tuple(lo for _, lo in intervals if lo > 0)
 
 
-# The paper's test-set figures (§IV; DESIGN.md §1), in the units of the metrics above.
+# The paper's test-set figures (§IV; docs/design.md §1), in the units of the metrics above.
 PAPER: dict[str, dict[str, float]] = {
     "ball": {"ttc_median_pct": 10.23, "theta_err_deg": 16.56, "r_err_mm": 10.99},
     "dart": {"ttc_median_pct": 25.03, "theta_err_deg": 24.73, "r_err_mm": 18.4},
