@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from edge_ttc import __version__
-from edge_ttc.errors import EdgeTTCError
+from edge_ttc.errors import USER_ERRORS
 
 # name -> module. Order is the order of --help: the pipeline's story, input to output.
 COMMANDS: dict[str, str] = {
@@ -61,7 +61,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return int(args._run(args) or 0)
-    except EdgeTTCError as exc:
+    except USER_ERRORS as exc:
         print(f"edge-ttc {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

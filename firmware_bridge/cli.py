@@ -1,4 +1,7 @@
-"""`edge-ttc listen`: the robot-side monitor. Decoded frames as lines, counters on exit."""
+"""`edge-ttc listen`: the robot-side monitor. Decoded frames as lines, counters on exit.
+
+Also ``python -m firmware_bridge`` (``main``), where edge-ttc is not installed.
+"""
 
 from __future__ import annotations
 
@@ -11,12 +14,12 @@ import time
 from dataclasses import fields
 from typing import Any, BinaryIO, TextIO
 
-from edge_ttc.errors import EdgeTTCError
+from firmware_bridge.errors import BridgeError
 
 HELP = "print the frames arriving on a serial port (the controller's view of the alert line)"
 
 
-class ListenError(EdgeTTCError):
+class ListenError(BridgeError):
     """The port cannot be opened or read."""
 
 
@@ -133,3 +136,15 @@ def run(args: argparse.Namespace) -> int:
                                                if k != "type"]) + "\n")
         out.flush()
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The listener as a program of its own: a bad port is one line on stderr, exit status 2."""
+    parser = argparse.ArgumentParser(prog="python -m firmware_bridge", description=HELP)
+    configure(parser)
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except BridgeError as exc:
+        print(f"firmware_bridge: error: {exc}", file=sys.stderr)
+        return 2

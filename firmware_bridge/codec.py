@@ -12,11 +12,11 @@ from binascii import crc_hqx
 from dataclasses import dataclass, fields
 from operator import attrgetter
 
-from edge_ttc.errors import EdgeTTCError
 from firmware_bridge import protocol as proto
+from firmware_bridge.errors import BridgeError
 
 
-class ProtocolError(EdgeTTCError, ValueError):
+class ProtocolError(BridgeError, ValueError):
     """A message cannot be encoded: a field out of range for its wire type, or not a message."""
 
 

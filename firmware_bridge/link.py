@@ -40,9 +40,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-from edge_ttc.errors import ConfigError
 from firmware_bridge import codec
 from firmware_bridge import protocol as proto
+from firmware_bridge.errors import LinkConfigError
 
 
 @dataclass(frozen=True)
@@ -59,17 +59,19 @@ class LinkConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.port, str) or not self.port:
-            raise ConfigError(f"serial port must be a non-empty string, got {self.port!r}")
+            raise LinkConfigError(
+                f"serial port must be a non-empty string, got {self.port!r}")
         if not isinstance(self.baud, int) or self.baud <= 0:
-            raise ConfigError(f"serial baud must be a positive integer, got {self.baud!r}")
+            raise LinkConfigError(f"serial baud must be a positive integer, got {self.baud!r}")
         if not isinstance(self.queue_frames, int) or self.queue_frames < 1:
-            raise ConfigError(f"queue_frames must be an integer >= 1, got {self.queue_frames!r}")
+            raise LinkConfigError(
+                f"queue_frames must be an integer >= 1, got {self.queue_frames!r}")
         if not 0 < self.reconnect_min_s <= self.reconnect_max_s:
-            raise ConfigError("need 0 < reconnect_min_s <= reconnect_max_s")
+            raise LinkConfigError("need 0 < reconnect_min_s <= reconnect_max_s")
         if self.hello_interval_s < 0:
-            raise ConfigError("hello_interval_s must be >= 0")
+            raise LinkConfigError("hello_interval_s must be >= 0")
         if not isinstance(self.model_id, int) or not 0 <= self.model_id <= 0xFFFFFFFF:
-            raise ConfigError(f"model_id must be a u32, got {self.model_id!r}")
+            raise LinkConfigError(f"model_id must be a u32, got {self.model_id!r}")
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> LinkConfig:
@@ -77,16 +79,18 @@ class LinkConfig:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
-            raise ConfigError(f"unknown serial setting(s) {unknown}; known: {sorted(known)}")
+            raise LinkConfigError(
+                f"unknown serial setting(s) {unknown}; known: {sorted(known)}")
         if "port" not in values:
-            raise ConfigError("serial settings need a 'port'")
+            raise LinkConfigError("serial settings need a 'port'")
         return cls(**values)
 
     def with_overrides(self, **overrides: Any) -> LinkConfig:
         known = {f.name for f in fields(self)}
         unknown = sorted(set(overrides) - known)
         if unknown:
-            raise ConfigError(f"unknown serial setting(s) {unknown}; known: {sorted(known)}")
+            raise LinkConfigError(
+                f"unknown serial setting(s) {unknown}; known: {sorted(known)}")
         return replace(self, **overrides)
 
 

@@ -10,9 +10,9 @@ import time
 import pytest
 import serial
 
-from edge_ttc.errors import ConfigError
 from firmware_bridge import protocol as proto
 from firmware_bridge.codec import FrameDecoder, ProtocolError
+from firmware_bridge.errors import LinkConfigError
 from firmware_bridge.link import LinkConfig, Sent, SerialLink
 
 
@@ -31,15 +31,15 @@ def _ident(msg: proto.Message) -> tuple[str, int]:
 def test_config_rejects_unknown_keys_and_bad_values():
     cfg = LinkConfig.from_mapping({"port": "/dev/ttyUSB0", "baud": 2_000_000})
     assert cfg.baud == 2_000_000 and cfg.queue_frames == 64
-    with pytest.raises(ConfigError, match=r"unknown serial setting.*'bauds'"):
+    with pytest.raises(LinkConfigError, match=r"unknown serial setting.*'bauds'"):
         LinkConfig.from_mapping({"port": "/dev/ttyUSB0", "bauds": 9600})
-    with pytest.raises(ConfigError, match="need a 'port'"):
+    with pytest.raises(LinkConfigError, match="need a 'port'"):
         LinkConfig.from_mapping({"baud": 9600})
-    with pytest.raises(ConfigError, match="unknown"):
+    with pytest.raises(LinkConfigError, match="unknown"):
         cfg.with_overrides(queue=3)
     for bad in ({"baud": 0}, {"queue_frames": 0}, {"reconnect_min_s": 3.0},
                 {"hello_interval_s": -1}, {"model_id": -1}):
-        with pytest.raises(ConfigError):
+        with pytest.raises(LinkConfigError):
             cfg.with_overrides(**bad)
 
 
