@@ -106,6 +106,41 @@ def test_skipped_readouts_leave_the_state_exact():
         assert x.tobytes() == x_all[np.searchsorted(t_all, t)].tobytes()
 
 
+def test_the_loop_api_feed_readout_into_skip_readout():
+    """What the real-time loop calls: chunks cut at the boundaries (``feed``), each boundary
+    made into a buffer of its own (``readout_into``) or passed (``skip_readout``). The tensors
+    made are render()'s; the skipped ones leave the later ones exact."""
+    rng = np.random.default_rng(7)
+    profile = load_profile("dart")
+    events = jittered(random_events(60_000, 2_000_000, 30_000, 640, 480, seed=8), rng)
+    t_ref, x_ref = render(events, profile, layout="patch4")
+    fb = FilterBank(profile, layout="patch4")
+    dest = np.zeros(fb.shape, np.uint8)
+    tt, i, made, in_crop = events["t"], 0, 0, 0
+    assert not fb.window_has_events and fb.events_in_crop == 0
+    while i < events.size:
+        b = fb.next_boundary_us if fb.started else int(tt[0]) // 1000 * 1000 + 1000
+        j = i + int(np.argmax(tt[i:] >= b)) if (tt[i:] >= b).any() else events.size
+        assert fb.feed(events[i:j]) == 0  # nothing in a chunk cut at b passes b
+        assert fb.window_has_events == (j > i)
+        in_crop = fb.events_in_crop
+        i = j
+        if i == events.size:
+            break
+        if rng.random() < 0.3:
+            assert fb.skip_readout() == b
+        else:
+            assert fb.readout_into(dest) == b
+            assert dest.tobytes() == x_ref[np.searchsorted(t_ref, b)].tobytes()
+            made += 1
+        assert not fb.window_has_events
+    assert made > 5 and in_crop == fb.counters["events"] > 0
+    ahead = events[:1].copy()
+    ahead["t"] = fb.next_boundary_us + 5_000  # a chunk past boundaries passes them bare
+    n_before = fb.counters["readouts"]
+    assert fb.feed(ahead) == 6 and fb.counters["readouts"] == n_before + 6
+
+
 def test_advance_and_flush():
     profile = small_profile()
     events = random_events(2_000, 10_000_000, 4_500, 32, 24, seed=5)

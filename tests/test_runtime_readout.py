@@ -16,12 +16,7 @@ from edge_ttc.filterbank import FilterBank, chw_to_patch4, render
 from edge_ttc.profiles import load_profile
 from edge_ttc.runtime.loop import Loop, LoopOptions
 from edge_ttc.runtime.model import ModelRunner
-from edge_ttc.runtime.readout import EarlyReadout
 from edge_ttc.runtime.sources import BackgroundSource, FileSource, open_source
-
-
-def _skip(t_us):
-    return (None, None)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -39,26 +34,26 @@ def test_early_readout_plus_late_blocks_equals_the_readout(dart_recording, seed)
     ev = np.concatenate(parts)
     t_ref, x_ref = render(ev, profile, layout="patch4")
     fb = FilterBank(profile, layout="patch4")
-    early = EarlyReadout(fb)
+    early = fb.early_readout()
     dest = np.zeros(fb.shape, np.uint8)
     rng = np.random.default_rng(seed)
     tt, i, n, got = ev["t"], 0, ev.shape[0], []
-    fb._drive(ev[:1], _skip)
+    fb.feed(ev[:1])
     i = 1
     while i < n:
         b = fb.next_boundary_us
         j = i + int(np.searchsorted(tt[i:], b - int(rng.integers(0, 1000))))
-        fb._drive(ev[i:j], _skip)
+        fb.feed(ev[i:j])
         early.start(dest)
         k = i + int(np.searchsorted(tt[i:], b))
         k = max(k, j)
-        fb._drive(ev[j:k], _skip)
+        fb.feed(ev[j:k])
         early.mark(ev[j:k])
         i = k
         patched = early.finish(dest)
         assert patched <= fb.shape[0] * fb.shape[1] * 4
         got.append((fb.next_boundary_us, dest.copy()))
-        fb._readout(_skip)
+        fb.skip_readout()
     assert early.patched_total > 1000  # the requantisation path really ran
     assert [g[0] for g in got] == t_ref.tolist()
     for (tb, x), ref in zip(got, x_ref, strict=True):

@@ -23,6 +23,7 @@ import numpy as np
 from edge_ttc.errors import ConfigError, EventFormatError
 from edge_ttc.events import EVENT_DTYPE
 from edge_ttc.filterbank import kernel as K
+from edge_ttc.filterbank.early import EarlyReadout
 from edge_ttc.profiles import Profile, load_profile
 
 LAYOUTS = ("chw", "patch4")
@@ -143,6 +144,43 @@ class FilterBank:
         i = n % TIMING_SLOTS
         return np.concatenate([self.readout_ns[i:], self.readout_ns[:i]])
 
+    # -- a real-time loop's API: nothing allocated per call -----------------------------------
+    # A loop drives the boundaries itself: it feeds the events before each boundary, then at
+    # the boundary makes the readout into a buffer of its own (or passes it, when shedding).
+    def feed(self, events: np.ndarray) -> int:
+        """Add a chunk of events that lie before the open window's boundary. A boundary the
+        chunk passes all the same is passed without a tensor (the state stays exact), so a
+        caller that wants every readout cuts its chunks at the boundaries. Returns how many
+        boundaries were passed."""
+        return self._drive(events, _pass)
+
+    def readout_into(self, dest: np.ndarray) -> int:
+        """Make the open window's readout into ``dest`` now (uint8, ``self.shape``,
+        C-contiguous) and open the next window. Returns the boundary in µs."""
+        return self._read(dest, None)
+
+    def skip_readout(self) -> int:
+        """Pass the open window's boundary without making its tensor: the state advances (and
+        folds) exactly as a readout would have left it. A loop that sheds a readout, or has
+        made it with an early readout, calls this. Returns the boundary in µs."""
+        return self._read(None, None)
+
+    def early_readout(self) -> EarlyReadout:
+        """An early readout of this filterbank (patch4 layout): most of a readout's work before
+        its boundary, the same bytes after it (``edge_ttc.filterbank.early``)."""
+        return EarlyReadout(self)
+
+    @property
+    def events_in_crop(self) -> int:
+        """Events ingested inside the crop so far (``counters["events"]``, without a dict)."""
+        return int(self._cur[K.N_IN])
+
+    @property
+    def window_has_events(self) -> bool:
+        """Whether events (in the crop or not) arrived since the last readout: at the end of a
+        stream, whether the open window still has a readout to make."""
+        return bool(self._cur[K.SEEN])
+
     # -- the one driver (render() uses it too) -------------------------------------------------
     def _target(self, on_readout: Sink | None, skip_before_us: int | None = None) -> Target:
         if on_readout is None:
@@ -170,11 +208,15 @@ class FilterBank:
     def _readout(self, target: Target) -> None:
         """One readout; ``target(t_us)`` says where it goes: (buffer, callback), or (None, None)
         to pass the boundary without materialising it (the state stays exactly the same)."""
-        cur = self._cur
-        dest, done = target((int(cur[R_STEP]) + 1) * self._step_us)
+        dest, done = target((int(self._cur[R_STEP]) + 1) * self._step_us)
+        self._read(dest, done)
+
+    def _read(self, dest: np.ndarray | None, done: Sink | None) -> int:
+        """The readout at the open window's boundary into ``dest`` (None: passed without a
+        tensor), then ``done(t_us, dest)``. Returns the boundary in µs."""
         chw32, patch8 = self._buf_views if dest is self._buf else self._views(dest)
         t0 = perf_counter_ns()
-        t_us = K.readout(self._S, self._ref, self._la, self._s4, self._cfg, cur, chw32,
+        t_us = K.readout(self._S, self._ref, self._la, self._s4, self._cfg, self._cur, chw32,
                          patch8, self._values, dest is not None)
         if dest is not None:
             n = self.n_timed
@@ -182,6 +224,7 @@ class FilterBank:
             self.n_timed = n + 1
             if done is not None:
                 done(t_us, dest)
+        return t_us
 
 
     def _views(self, dest: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -191,6 +234,11 @@ class FilterBank:
         if self.layout == "chw":
             return dest.view(np.uint32), _EMPTY4
         return _EMPTY3, dest.reshape(*self.shape[:3], -1)
+
+
+def _pass(t_us: int) -> tuple[None, None]:
+    """The target of ``feed``: boundaries are passed without a tensor."""
+    return (None, None)
 
 
 _EMPTY3 = np.zeros((0, 0, 0), np.uint32)

@@ -6,7 +6,7 @@ they really run on two cores):
 
 - the **ingest thread** takes the source's events as they become due, feeds the filterbank,
   tracks object presence, and at b makes the readout into a free input slot (with
-  ``early_readout_us``: most of it before b, see ``readout.py``, while the event rate is
+  ``early_readout_us``: most of it before b, see ``filterbank.early``, while the event rate is
   low enough for that to pay), then hands the slot over and only then advances the state;
 - the **inference thread** runs the model on the slot, updates the smoother and the alert
   policy, and sends ALERT / STATUS frames through the non-blocking serial link.
@@ -50,12 +50,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from edge_ttc.filterbank import FilterBank
-from edge_ttc.filterbank import kernel as K
 from edge_ttc.profiles import Profile
 from edge_ttc.runtime import timing as T
 from edge_ttc.runtime.infer import BoundModel
 from edge_ttc.runtime.policy import NO_ALERT, AlertLog, AlertPolicy, Presence
-from edge_ttc.runtime.readout import EarlyReadout
 from edge_ttc.runtime.realtime import SWITCH_INTERVAL_S, loop_mode, thread_setup
 from edge_ttc.runtime.smoother import BayesSmoother
 from edge_ttc.runtime.sources import warm_up as warm_sources
@@ -141,8 +139,8 @@ class Loop:
         self.tail_us = TAIL_US if opts.tail_us is None else opts.tail_us
         self.fb = FilterBank(profile, layout=runner.layout)
         self.slots = [np.zeros((1, *self.fb.shape), np.uint8) for _ in range(N_SLOTS)]
-        self._slot_targets = [_fixed_target(s[0]) for s in self.slots]
-        self.early = EarlyReadout(self.fb) if self.early_us else None
+        self._slot_bufs = [s[0] for s in self.slots]  # the readouts' destinations
+        self.early = self.fb.early_readout() if self.early_us else None
         self.model = BoundModel(runner, self.slots)
         self.smoother = BayesSmoother(4, 12, profile.smoother)
         self.policy = AlertPolicy(profile.alerts, self.smoother)
@@ -253,8 +251,7 @@ class Loop:
             while not self._infer_warm.wait(0.05) and not self._stop:
                 pass
         src, fb, P = self.source, self.fb, self.period
-        cur, early = fb._cur, self.early
-        skip = _SKIP
+        early = self.early
         clock = time.perf_counter_ns
         mode = self.opts.mode
         paced, live = mode == "paced", mode == "live"
@@ -287,7 +284,7 @@ class Loop:
                 ev = src.next_chunk(upto)
                 t2 = clock()
                 if ev.shape[0]:
-                    fb._drive(ev, skip)
+                    fb.feed(ev)
                     if early is not None:
                         early.mark(ev)
                 acc_src += t2 - t1
@@ -295,10 +292,10 @@ class Loop:
                 if src.caught_up or src.at_end:
                     break
             if src.at_end:
-                if cur[K.SEEN] > 0 and not self._stop:  # the window of the last event
+                if fb.window_has_events and not self._stop:  # the window of the last event
                     done = clock() if paced or live else step_start
                     self._boundary(b, step, k, done, False, acc_src, acc_ing, early_ns,
-                                   cur[K.N_IN] - n_in_last)
+                                   fb.events_in_crop - n_in_last)
                     self.sensor_span_us = b - t_first
                 self.end_reason = self.end_reason or "end of source"
                 return
@@ -340,8 +337,8 @@ class Loop:
             else:
                 complete, stale = step_start, False
             k = self._boundary(b, step, k, complete, stale, acc_src, acc_ing, early_ns,
-                               cur[K.N_IN] - n_in_last)
-            n_in_last = cur[K.N_IN]
+                               fb.events_in_crop - n_in_last)
+            n_in_last = fb.events_in_crop
             acc_src = acc_ing = early_ns = 0
             early_skip = early is not None and not self._early_pays()
             step_start = clock()
@@ -373,7 +370,7 @@ class Loop:
         if stale:
             if early is not None and early.active:
                 early.cancel()
-            fb._readout(_SKIP)
+            fb.skip_readout()
             r[T.FLAGS] = flags | T.SHED
             self.shed_stale += 1
             self.last_trouble_step = step
@@ -391,7 +388,7 @@ class Loop:
             flags |= T.EARLY
             r[T.EARLY_NS] = early_ns
         else:
-            fb._readout(self._slot_targets[k])
+            fb.readout_into(self._slot_bufs[k])
         r[T.READOUT_NS] = time.perf_counter_ns() - t0
         r[T.FLAGS] = flags
         if self.opts.readout_hook is not None:
@@ -405,7 +402,7 @@ class Loop:
         else:
             nxt = self._publish(k)
         if not advanced:  # the slot is out: now advance (and fold) the state, off the path
-            fb._readout(_SKIP)
+            fb.skip_readout()
         return nxt
 
     def _early_pays(self) -> bool:
@@ -544,15 +541,17 @@ class Loop:
         fb = FilterBank(self.profile, layout=self.runner.layout)
         ev = make_events([10, 20, 1500, 2600], [300, 310, 320, 330], [200, 210, 220, 230],
                          [0, 1, 0, 1])
-        er = EarlyReadout(fb) if self.early is not None else None
-        dest = self.slots[0][0]
-        fb._drive(ev[:2], _SKIP)
+        er = fb.early_readout() if self.early is not None else None
+        dest = self._slot_bufs[0]
+        fb.feed(ev[:2])
         if er is not None:
             er.start(dest)
             er.mark(ev[:2])
             er.finish(dest)
-        fb._drive(ev[2:], lambda t: (dest, None))
-        fb._readout(_SKIP)
+        fb.readout_into(dest)
+        fb.feed(ev[2:])
+        fb.readout_into(dest)
+        fb.skip_readout()
         for s in self.slots:
             s.fill(0)
         warm_sources()
@@ -602,19 +601,6 @@ class Loop:
         })
         preds = self.preds.as_dict() if self.preds is not None else None
         return LoopResult(rows, summary, self.alerts, preds, counters)
-
-
-def _skip(t_us: int):
-    return (None, None)
-
-
-def _fixed_target(dest: np.ndarray):
-    """A FilterBank readout target that always writes into ``dest``."""
-    where = (dest, None)
-    return lambda t_us: where
-
-
-_SKIP = _skip
 
 
 def _signal(lock) -> None:

@@ -1,12 +1,15 @@
 """Early readout: most of a readout's work before its boundary, the same bytes after it.
 
-A readout at boundary b quantises y = α^(R_b − r_c)·S for every state value (filterbank.kernel).
+Made by ``FilterBank.early_readout()``; the real-time loop uses it (``[latency]
+early_readout_us``) to take most of a readout off the path after the boundary.
+
+A readout at boundary b quantises y = α^(R_b − r_c)·S for every state value (``kernel``).
 The factors α^(R_b − r_c) depend only on b, never on the events, so the whole readout can be
 computed ``early_readout_us`` before b from the state as it is then. Events that arrive after
 that change S only in the 4-pixel blocks they land in; at the boundary only those blocks are
 quantised again (same kernel function, same float32 arithmetic, so the same bytes), and the
-filterbank's own readout runs without materialising, which advances and folds the state exactly
-as a materialised readout would (kernel: "skipped readouts leave the state bit-identical").
+filterbank's own readout runs without materialising (``FilterBank.skip_readout``), which
+advances and folds the state exactly as a materialised readout would.
 
 What stays on the critical path after b is the requantisation of the late blocks (a few
 hundred at 1-5 Mev/s) instead of all 14 400 blocks. The test compares every readout with
@@ -16,11 +19,15 @@ hundred at 1-5 Mev/s) instead of all 14 400 blocks. The test compares every read
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
 from edge_ttc.filterbank import kernel as K
+
+if TYPE_CHECKING:
+    from edge_ttc.filterbank.stream import FilterBank
 
 
 @njit(cache=True, nogil=True)
@@ -98,9 +105,14 @@ def _some_blocks(S, s4, f4, blocks, n, flags, pflat, NB, C):
 
 
 class EarlyReadout:
-    """Early readouts of one ``FilterBank`` (patch4 layout) into caller-owned buffers."""
+    """Early readouts of one ``FilterBank`` (patch4 layout) into caller-owned buffers.
 
-    def __init__(self, fb):
+    Per boundary: ``start(dest)`` some time before it, ``mark(events)`` for every chunk fed
+    after that, ``finish(dest)`` at the boundary (``dest`` is then the readout, byte for byte),
+    then ``FilterBank.skip_readout()`` to advance the state; or ``cancel()`` to drop it.
+    """
+
+    def __init__(self, fb: FilterBank):
         if fb.layout != "patch4":
             raise ValueError("early readout writes the patch4 layout only")
         self.fb = fb
