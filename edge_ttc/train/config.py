@@ -42,8 +42,8 @@ class ModelOverrides:
     tau_output: str = "linear"  # or "exp" (ModelConfig.tau_output)
     coord_channels: int = 0
     keypoints: int = 0
-    # New models: stem weights |q| <= 64, which onnxruntime's fast uint8 x int8 kernel sums
-    # exactly on every x86 CPU (ModelConfig.stem_qmax; the dart model ran 0.68 -> 0.60 ms).
+    # Stem weights |q| <= 64: onnxruntime's fast uint8 x int8 kernel sums those exactly on
+    # every x86 CPU, 127 only on some (ModelConfig.stem_qmax).
     stem_qmax: int = 64
     ensemble: str = "none"  # inference averaged over a symmetry group (ModelConfig.ensemble)
 
@@ -120,45 +120,36 @@ class TrainConfig:
         return build(cls, d, where)
 
 
-# Measured on validation recordings (never the test set), on this 2-core CPU: with the
-# paper's lr 1e-4 the network had learned about half as much after 3 epochs as with 1e-3
-# (theta 63 deg vs 52 deg), too slow for a 45-minute budget, so the presets use 1e-3 with a
-# cosine decay; the relative τ error (floor 10 ms, weight 0.3) brought the validation median
-# τ error from an oscillating 28-46 % to a steady 24 % by epoch 5; "d4" makes each recording
-# count eightfold (exact for the ball; bends the dart's 8 mm drop sideways). Batch 64, not the
-# paper's 160: a CPU epoch is minutes long, and 160 left a few hundred optimizer steps in the
-# budget (per example a batch-32 step measured within 20 % of a batch-160 one). Coordinate maps
-# (ModelConfig.coord_channels) let the heads place a far dart inside a cell. Decompressed
-# shards are kept (sparse, up to 8 GB) for the later epochs: a batch of 64 ball readouts took
-# 12-14 ms to rebuild against 58-74 ms to decompress (the first epoch pays ~2x to build them).
+# What the presets share, for a 45-minute budget on a 2-core CPU (each choice was made on
+# validation recordings, never the test set; the measurements: CHANGELOG.md, "Training
+# presets"): lr 1e-3 with a cosine decay to 5 %, because the paper's 1e-4 learns too little in
+# the epochs that fit; the relative τ error (floor 10 ms, weight 0.3), which keeps the τ head's
+# validation error steady instead of oscillating; all eight symmetries ("d4"), so that each
+# recording counts eightfold (exact for the ball, a slight bend of the dart's drop); batch 64,
+# not the paper's 160, because a CPU epoch is minutes long and a step costs nearly the same per
+# example at either size, so the smaller batch gives several times the optimizer steps; and the
+# decompressed shards kept in memory (sparse, up to 8 GB) for the later epochs, since
+# rebuilding a batch from them is several times cheaper than decompressing it again.
 _CPU = {"lr": 1e-3, "lr_final_fraction": 0.05, "symmetry": "d4", "tau_loss": "mse_rel",
         "tau_floor_s": 0.01, "w_tau": 0.3, "max_minutes": 45.0, "batch_size": 64,
         "keep_gb": 8.0}
 
 PRESETS: dict[str, TrainConfig] = {
-    # On the profiles' 20×112×112 readouts. ~52 000 training examples (2 000 shots, every 2nd
-    # readout, one augmented copy each). The decay is planned over the epochs that fit in the
-    # 45 minutes, like the ball's: the bundled model, alone with two threads, 20 epochs of
-    # 99-175 s (43.5 min); the previous one, a fixed 16 epochs of ~2.5 min with one thread
-    # beside a ball training. (On the paper's 20×240×240: 8 epochs of 5.5 min.)
+    # The decay is planned over the epochs that fit in the 45 minutes (at most 60), so it ends
+    # inside the budget however fast the machine is. Coordinate maps let the heads place a far
+    # dart inside a cell. The data it is sized for: the model card (profiles/models/README.md).
     "dart": TrainConfig(epochs=60, **{**_CPU, "lr_schedule": "budget"},
                         model=ModelOverrides(coord_channels=2)),
-    # ~53 000 training examples (2 000 drops, every 5th 3 ms readout, one augmented copy each:
-    # more drops and fewer readouts of each than 800 drops at every 2nd, at the same epoch
-    # cost). The cosine decay is planned over the epochs that fit in the 45 minutes
-    # (lr_schedule "budget", at most 60), re-planned from the mean epoch time: this VM's epoch
-    # took 2.0-4.0 min alone and 3.1-4.7 min beside another training, and a fixed 17-epoch plan
-    # was cut at 11-12 with the learning rate at a third of its start (validation τ 14.4
-    # against 13.7 %). The bundled model: 16 epochs in 43 min, alone, two threads. τ reaches
-    # 0.35 s, hence the larger τ unit. The mean absolute relative τ error (a median's loss,
-    # like the metric), τ through exp (ModelOverrides.tau_output) at full weight (with 0.3 the
-    # τ term was a thirtieth of the loss, and near impact the CNN's τ error was 2-5x the
-    # looming baseline's where the ball is in view), 8 soft-argmax keypoints (RESULTS.md,
-    # profiles/models/README.md). At inference the mean over the mirrors and the half turn
-    # (ensemble "d2"; trained on all eight, "d4"): on 250 development drops median τ error
-    # 13.60 -> 12.70 %, θ 11.84 -> 11.06°, R 15.07 -> 14.60 mm, for 0.30 -> 0.56 ms of
-    # inference; all eight ("d4") 12.63 / 10.97 / 14.42 for 1.0 ms, too much of the ball's
-    # 3 ms step on this VM (paced p99 2.3-3.4 ms).
+    # The decay is planned over the epochs that fit in the 45 minutes (at most 60), re-planned
+    # from the mean epoch time, because a ball epoch's time varies with the machine's load and
+    # a fixed plan cut by the cap leaves the learning rate high. τ reaches 0.35 s, hence the
+    # larger τ unit. The τ loss is the mean absolute relative error (a median's loss, like the
+    # metric), read through exp (a step of the head is the same relative change of τ at 10 ms
+    # as at 300 ms) at full weight (at 0.3 the τ term was a small part of the loss and the τ
+    # error near impact lagged the looming baseline's); 8 soft-argmax keypoints keep the
+    # sub-cell position the pools drop. At inference the mean over the mirrors and the half
+    # turn ("d2", trained on all eight): most of the gain of all eight ("d4") for half its
+    # inference time, which the ball's 3 ms step on a 2-core CPU needs.
     "ball": TrainConfig(epochs=60, **{**_CPU, "tau_loss": "l1_rel", "w_tau": 1.0,
                                       "lr_schedule": "budget"},
                         model=ModelOverrides(tau_scale_s=0.2, tau_output="exp", coord_channels=2,
