@@ -108,11 +108,68 @@ def results_md() -> str:
     if ablation.is_file():
         out += ["## Ablations (dart, reduced size)", "", "```bash", *cmds["ablation"], "```", "",
                 format_summary(_json(ablation)), ""]
+    for profile in PROFILES:
+        out += robustness_section(profile, cmds.get("robustness", {}).get(profile, []))
     out += cmds.get("notes", [])
     points = [line for profile in PROFILES for line in open_points(profile, _eval(profile))]
+    points += [line for profile in PROFILES for line in robustness_fails(profile)]
     out += ["", "## What is not met", "", "(from the reports' checks and intervals)", "",
             *(points or ["Nothing: every figure beats the paper's and every lead is clear."])]
     return "\n".join(out) + "\n"
+
+
+ROBUSTNESS = ROOT / "results" / "robustness"
+
+
+def _robustness(profile: str, which: str) -> dict | None:
+    path = ROBUSTNESS / f"{profile}_{which}.json"
+    return _json(path) if path.is_file() else None
+
+
+def robustness_section(profile: str, commands: list[str]) -> list[str]:
+    """The robustness matrix of the bundled model before and after retraining, side by side
+    (``edge-ttc robustness`` reports under results/robustness/)."""
+    before, after = _robustness(profile, "before"), _robustness(profile, "after")
+    if after is None:
+        return []
+    def cell(rep, factor, label, key):
+        if rep is None:
+            return "–"
+        row = next(f for f in rep["factors"] if f["name"] == factor)
+        return f"{next(lv for lv in row['levels'] if lv['label'] == label)[key]:.2f}"
+
+    n_b, n_a = (before or after)["nominal"], after["nominal"]
+    out = [f"## Robustness: {profile}", "", "```bash", *commands, "```", "",
+           f"{after['count']} recordings per level (set seed {after['seed']}), one factor "
+           "moved at a time from the nominal sensor over the same flights; ratio = the level's "
+           f"error over the nominal set's, flagged above {after['limit']}×. Before: the "
+           "previous bundled model; after: the bundled model.", "",
+           "| factor | level | τ % before / after | θ ° before / after | R mm before / after "
+           "| worst ratio after |", "|---|---|---|---|---|---|",
+           f"| nominal | | {n_b['ttc_median_pct']:.2f} / {n_a['ttc_median_pct']:.2f} | "
+           f"{n_b['theta_err_deg']:.2f} / {n_a['theta_err_deg']:.2f} | "
+           f"{n_b['r_err_mm']:.2f} / {n_a['r_err_mm']:.2f} | |"]
+    for row in after["factors"]:
+        for lv in row["levels"]:
+            worst = max(lv["ratio"].values())
+            mark = f"**{worst:.2f}**" if worst > after["limit"] else f"{worst:.2f}"
+            trio = " | ".join(f"{cell(before, row['name'], lv['label'], k)} / {lv[k]:.2f}"
+                              for k in ("ttc_median_pct", "theta_err_deg", "r_err_mm"))
+            out.append(f"| {row['name']} | {lv['label']} | {trio} | {mark} |")
+    out += ["", f"![{profile} robustness](results/robustness/{profile}_after.png)", ""]
+    return out
+
+
+def robustness_fails(profile: str) -> list[str]:
+    after = _robustness(profile, "after")
+    if after is None:
+        return []
+    out = []
+    for f in after["fails"]:
+        name, unit = METRICS[f["metric"]]
+        out.append(f"- {profile}: {name} at {f['factor']} = {f['level']}: {f['error']:.2f}{unit}, "
+                   f"{f['ratio']:.2f}× the nominal {f['nominal']:.2f}{unit} (robustness matrix)")
+    return out
 
 
 # ---- where a figure comes from ---------------------------------------------------------------
