@@ -323,6 +323,10 @@ def simulate(cfg: SimConfig, set_seed: int, index: int, skip: bool = True,
     t_traj, p_traj = scene.trajectory.samples(sc.trajectory_rate_hz)
     in_view = (boxes[:, 2] > boxes[:, 0]) & (t_steps <= t_near)
     visible = [float(t_steps[in_view][0]), float(t_steps[in_view][-1])] if in_view.any() else None
+    if extras.distractor is not None or extras.flicker is not None:
+        # the pixel model's events are no longer all the object's: keep those at the object
+        obj = events[object_event_mask(events, t_traj, p_traj, scene.shape, cam,
+                                       scene.trajectory.t_appear_us, t_near)]
     meta = _metadata(cfg, scene, cam, seed, set_seed, index, sensor_seed, hot.size, ba_rate,
                      t_near, visible, obj, noise.size, t_steps.size)
     meta["events"].update({"count": int(events.size), "leak_events": int(leak.size),
@@ -331,6 +335,59 @@ def simulate(cfg: SimConfig, set_seed: int, index: int, skip: bool = True,
     if drawn is not None:
         meta["randomised"] = drawn
     return SimResult(events, scene, meta, t_traj, p_traj)
+
+
+OBJECT_MARGIN_PX = 2.0  # an event this close to the object's box counts as the object's
+
+
+def object_event_mask(events: np.ndarray, t_traj: np.ndarray, p_traj: np.ndarray, shape,
+                      cam: Camera, t_from_us: float, t_to_us: float) -> np.ndarray:
+    """Which events lie in the object's pixel box at their own time, in [t_from_us, t_to_us]:
+    the object's events in a recording whose distractor or flickering lamp also make some.
+
+    Computed from the trajectory as written (its samples at 1 nm, velocities by differences),
+    so a recording folder alone gives the same answer (``repair_first_event``)."""
+    p = np.round(np.asarray(p_traj, np.float64), 9)
+    t_traj = np.asarray(t_traj, np.float64)
+    v = np.gradient(p, t_traj * 1e-6, axis=0)
+    mask = np.zeros(events.size, bool)
+    idx = np.flatnonzero((events["t"] >= t_from_us) & (events["t"] <= t_to_us))
+    for chunk in np.array_split(idx, max(1, idx.size // 200_000)):
+        if not chunk.size:
+            continue
+        t = events["t"][chunk].astype(np.float64)
+        pos = np.stack([np.interp(t, t_traj, p[:, i]) for i in range(3)], axis=1)
+        vel = np.stack([np.interp(t, t_traj, v[:, i]) for i in range(3)], axis=1)
+        box = render.pixel_boxes(cam, render.geometry_rows(shape, pos, vel), OBJECT_MARGIN_PX)
+        x, y = events["x"][chunk], events["y"][chunk]
+        mask[chunk] = (box[:, 0] <= x) & (x < box[:, 2]) & (box[:, 1] <= y) & (y < box[:, 3])
+    return mask
+
+
+def repair_first_event(folder: str | os.PathLike) -> tuple[int | None, int | None]:
+    """Rewrite a recording.json whose ``t_first_event_us`` counted a distractor's or a lamp's
+    events as the object's (simulator version 2 before the fix), by ``object_event_mask``;
+    returns (old, new)."""
+    from edge_ttc.events import read_events
+    from edge_ttc.sim.scene import object_shape
+
+    folder = Path(folder)
+    meta, t_traj, p_traj = load_recording(folder)
+    old = meta.get("t_first_event_us")
+    extras = meta.get("extras") or {}
+    if not (extras.get("distractor") or extras.get("flicker")):
+        return old, old
+    cfg = from_dict(meta["config"])
+    cam = Camera.from_config(cfg.camera)
+    ev = read_events(folder / "events.raw")
+    obj = ev[object_event_mask(ev, t_traj, p_traj, object_shape(cfg), cam, meta["t_appear_us"],
+                               meta["t_near_us"])]
+    meta["t_first_event_us"] = int(obj["t"].min()) if obj.size else None
+    meta["events"]["object_events"] = int(obj.size)
+    tmp = folder / "recording.json.tmp"
+    tmp.write_text(json.dumps(meta, indent=2) + "\n")
+    os.replace(tmp, folder / "recording.json")
+    return old, meta["t_first_event_us"]
 
 
 def trajectory_gravity(cfg: SimConfig) -> np.ndarray:
