@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numba as nb
 import numpy as np
+from numba.cpython.unsafe.numbers import trailing_zeros
 
 from edge_ttc.events.dtype import put_event
 
@@ -35,6 +36,9 @@ COUNTER_NAMES = ("out_of_geometry", "corrupt_words", "words_before_time_high", "
 
 MAX_EVENTS_PER_WORD = 12
 TIME_HIGH_WRAP_DROP = 2048  # half of the 12-bit TIME_HIGH range
+# Bit k set for type k: CONTINUED_4 (0x7), OTHERS (0xE) and CONTINUED_12 (0xF), which a
+# camera's ERC and monitoring interleave with the events.
+SKIPPED_KINDS = (1 << 0x7) | (1 << 0xE) | (1 << 0xF)
 
 
 def new_state(width: int, height: int) -> np.ndarray:
@@ -45,107 +49,127 @@ def new_state(width: int, height: int) -> np.ndarray:
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
-def _vector(mask, out, n_out, t, base_x, y, pol, width, y_ok):
-    """The events of a VECT_12/VECT_8 mask (bit k: an event at x = base_x + k), those outside
-    the geometry dropped. Returns (n_out, dropped)."""
+def _vector(mask, out, n_out, t, x, y, pol, width, y_ok):
+    """The events of a VECT_12/VECT_8 mask (bit k: an event at x + k), taken lowest set bit
+    first (one iteration per event, not per bit), those outside the geometry dropped.
+    Returns (n_out, dropped)."""
     dropped = 0
-    bx = base_x
     while mask:
-        if mask & 1:
-            if bx < width and y_ok:
-                put_event(out, n_out, t, bx, y, pol)
-                n_out += 1
-            else:
-                dropped += 1
-        mask >>= 1
-        bx += 1
+        k = trailing_zeros(mask)
+        mask &= mask - 1
+        put_event(out, n_out, t, x + k, y, pol)
+        ok = (x + k < width) & y_ok
+        n_out += ok
+        dropped += 1 - ok
     return n_out, dropped
 
 
 @nb.njit(cache=True, nogil=True)
-def _run_checked(words, i, end, out, n_out, t_high, time_low, y, base_x, pol, width, height):
-    """``_run`` with every ADDR_X event tested against the geometry (dropped and counted)."""
-    dropped = 0
-    y_ok = y < height
+def max_events(words) -> int:
+    """How many events ``words`` can hold at most (ADDR_X words and the set bits of vector
+    masks): the output is allocated once at that size."""
+    total = 0
+    for i in range(words.shape[0]):
+        w = np.int64(words[i])
+        kind = w >> 12
+        total += kind == 0x2
+        if kind == 0x4 or kind == 0x5:
+            m = w & (0xFFF if kind == 0x4 else 0xFF)
+            while m:  # popcount
+                m &= m - 1
+                total += 1
+    return total
+
+
+@nb.njit(cache=True, nogil=True, inline="always")
+def _run(words, i, end, out, n_out, state, counters, checked):
+    """Decode from ``i`` until ``end`` or the first word of a type the loop does not take
+    (EXT_TRIGGER, corrupt), which is left for the caller. Returns ``(next word, n_out, ok)``.
+
+    A loop apart from the rare types, with the state in locals, so that what it carries stays
+    in registers (with the trigger and corrupt-word code in the loop the compiler kept the time
+    and the word pointer on the stack). ADDR_Y and ADDR_X, most of the words, take one path
+    without a branch between them (they follow each other without a pattern).
+
+    ``checked=False``: ADDR_X events are not tested against the geometry one by one; the run
+    keeps the largest x and y it wrote and returns ``ok=False``, having stored nothing, when
+    one is outside: the caller decodes the run again with ``checked=True``, which drops and
+    counts them. The test per event was a third of the loop's work."""
+    width = state[S_WIDTH]
+    height = state[S_HEIGHT]
+    time_high = state[S_TIME_HIGH]
+    t_high = state[S_TIME_BASE] + (time_high << 12)
+    time_low = state[S_TIME_LOW]
+    y = state[S_Y]
     t = t_high + time_low
+    mx = np.int64(0)
+    my = np.int64(0)
+    dropped = 0
+    skipped = 0
+    wraps = 0
     while i < end:
         w = np.int64(words[np.uint64(i)])
         kind = w >> 12
-        if kind & 0xD == 0:  # ADDR_Y (0x0) or ADDR_X (0x2), most words: without a branch
+        if kind & 0xD == 0:  # ADDR_Y (0x0) or ADDR_X (0x2)
             v = w & 0x7FF
             is_x = kind >> 1
             y = y if is_x else v
-            y_ok = y < height
             # The record is written either way (the room is there); only an event counts.
             put_event(out, n_out, t, v, y, (w >> 11) & 1)
-            ok = is_x & (v < width) & y_ok
-            n_out += ok
-            dropped += is_x - ok
-        elif kind == 0x4 or kind == 0x5:  # VECT_12 / VECT_8: bit k is an event at base + k
-            nbits = 12 if kind == 0x4 else 8
-            n_out, lost = _vector(w & ((1 << nbits) - 1), out, n_out, t, base_x, y, pol, width,
-                                  y < height)
-            dropped += lost
-            base_x += nbits
+            if checked:
+                ok = is_x & (v < width) & (y < height)
+                n_out += ok
+                dropped += is_x - ok
+            else:
+                n_out += is_x
+                mx = max(mx, v * is_x)
+                my = max(my, y * is_x)
         elif kind == 0x6:  # TIME_LOW
             time_low = w & 0xFFF
             t = t_high + time_low
+        elif kind == 0x8:  # TIME_HIGH
+            high = w & 0xFFF
+            if time_high - high >= TIME_HIGH_WRAP_DROP:
+                t_high += 1 << 24
+                wraps += 1
+            t_high += (high - time_high) << 12
+            time_high = high
+            t = t_high + time_low
+        elif kind == 0x4 or kind == 0x5:  # VECT_12 / VECT_8: bit k is an event at base + k
+            nbits = 12 if kind == 0x4 else 8
+            base_x = state[S_BASE_X]
+            n_out, lost = _vector(w & ((1 << nbits) - 1), out, n_out, t, base_x, y,
+                                  state[S_POL], width, y < height)
+            dropped += lost
+            state[S_BASE_X] = base_x + nbits
         elif kind == 0x3:  # VECT_BASE_X
-            base_x = w & 0x7FF
-            pol = (w >> 11) & 1
+            state[S_BASE_X] = w & 0x7FF
+            state[S_POL] = (w >> 11) & 1
+        elif (SKIPPED_KINDS >> kind) & 1:
+            skipped += 1
         else:
             break
         i += 1
-    return i, n_out, time_low, y, base_x, pol, dropped
+    if not checked and (mx >= width or my >= height):
+        return i, n_out, False
+    state[S_TIME_HIGH] = time_high
+    state[S_TIME_BASE] = t_high - (time_high << 12)
+    state[S_TIME_LOW] = time_low
+    state[S_Y] = y
+    counters[C_OUT_OF_GEOMETRY] += dropped
+    counters[C_SKIPPED] += skipped
+    counters[C_WRAPS] += wraps
+    return i, n_out, True
 
 
 @nb.njit(cache=True, nogil=True)
-def _run(words, i, end, out, n_out, t_high, time_low, y, base_x, pol, width, height):
-    """The words that fill a TIME_HIGH period (ADDR_Y, ADDR_X, VECT_BASE_X, VECT_12/8,
-    TIME_LOW) from ``i`` until a word of another type or ``end``, in a loop with nothing else
-    in it: the loop over every type kept its state on the stack. ``t_high`` = time base +
-    TIME_HIGH << 12. Returns (next word, n_out, time_low, y, base_x, pol, dropped).
+def _run_fast(words, i, end, out, n_out, state, counters):
+    return _run(words, i, end, out, n_out, state, counters, False)
 
-    ADDR_X events are not tested against the geometry one by one: the run keeps the largest
-    x and y it met, and only a run where one is outside is decoded again by ``_run_checked``
-    (as EVT 2.0's ``_cd_run`` does; the per-event test was a third of the loop's work). Vector
-    events keep their own test: they are few per word and the mask loop branches anyway."""
-    i0, n0, time_low0, y0, base_x0, pol0 = i, n_out, time_low, y, base_x, pol
-    dropped = 0
-    mx = np.int64(0)  # largest x and y of the run's ADDR_X events
-    my = np.int64(0)
-    t = t_high + time_low
-    while i < end:
-        w = np.int64(words[np.uint64(i)])
-        kind = w >> 12
-        if kind & 0xD == 0:  # ADDR_Y (0x0) or ADDR_X (0x2), most words: without a branch
-            v = w & 0x7FF
-            is_x = kind >> 1
-            y = y if is_x else v
-            # The record is written either way (the room is there); only an event counts.
-            put_event(out, n_out, t, v, y, (w >> 11) & 1)
-            n_out += is_x
-            mx = max(mx, v * is_x)
-            my = max(my, y * is_x)
-        elif kind == 0x4 or kind == 0x5:  # VECT_12 / VECT_8: bit k is an event at base + k
-            nbits = 12 if kind == 0x4 else 8
-            n_out, lost = _vector(w & ((1 << nbits) - 1), out, n_out, t, base_x, y, pol, width,
-                                  y < height)
-            dropped += lost
-            base_x += nbits
-        elif kind == 0x6:  # TIME_LOW
-            time_low = w & 0xFFF
-            t = t_high + time_low
-        elif kind == 0x3:  # VECT_BASE_X
-            base_x = w & 0x7FF
-            pol = (w >> 11) & 1
-        else:
-            break
-        i += 1
-    if mx < width and my < height:
-        return i, n_out, time_low, y, base_x, pol, dropped
-    return _run_checked(words, i0, end, out, n0, t_high, time_low0, y0, base_x0, pol0, width,
-                        height)
+
+@nb.njit(cache=True, nogil=True)
+def _run_checked(words, i, end, out, n_out, state, counters):
+    return _run(words, i, end, out, n_out, state, counters, True)
 
 
 @nb.njit(cache=True, nogil=True)
@@ -155,25 +179,20 @@ def decode_words(words, start, out, n_out, trig, n_trig, state, counters):
     Stops early, before a word, when the event output could overflow (fewer than 12 free slots)
     or the trigger output is full. Returns ``(next_word, n_out, n_trig)``; the caller resumes at
     ``next_word`` with more room. ``state`` and ``counters`` are updated in place.
+
+    The words go to ``_run`` (every type a camera sends in numbers) until a trigger or a
+    corrupt word, which is handled here, out of the loop that matters.
     """
     cap = out.shape[0]
     trig_cap = trig.shape[0]
-    has_time = state[S_HAS_TIME]
-    time_high = state[S_TIME_HIGH]
-    time_base = state[S_TIME_BASE]
-    time_low = state[S_TIME_LOW]
-    y = state[S_Y]
-    base_x = state[S_BASE_X]
-    pol = state[S_POL]
-    width = state[S_WIDTH]
-    height = state[S_HEIGHT]
     i = start
     n = words.shape[0]
-    dropped = 0
-    if has_time == 0:  # no usable time before the first TIME_HIGH
+    corrupt = 0
+    if state[S_HAS_TIME] == 0:  # no usable time before the first TIME_HIGH
         while i < n and (words[i] >> 12) != 0x8:
             counters[C_BEFORE_TIME] += 1
             i += 1
+        state[S_HAS_TIME] = i < n
     while i < n:
         # Words that surely fit the outputs are decoded without a capacity check each.
         m = min(n - i, (cap - n_out) // MAX_EVENTS_PER_WORD, trig_cap - n_trig)
@@ -181,38 +200,25 @@ def decode_words(words, start, out, n_out, trig, n_trig, state, counters):
             break
         end = i + m
         while i < end:
+            # The vector words of a run changed S_BASE_X and S_POL: a redone run starts from
+            # the same ones.
+            base_x, pol = state[S_BASE_X], state[S_POL]
+            j, n_next, ok = _run_fast(words, i, end, out, n_out, state, counters)
+            if not ok:
+                state[S_BASE_X], state[S_POL] = base_x, pol
+                j, n_next, ok = _run_checked(words, i, end, out, n_out, state, counters)
+            i, n_out = j, n_next
+            if i >= end:
+                break
             w = np.int64(words[i])
-            kind = w >> 12
-            if kind <= 0x6 and kind != 0x1:
-                i, n_out, time_low, y, base_x, pol, lost = _run(
-                    words, i, end, out, n_out, time_base + (time_high << 12), time_low, y,
-                    base_x, pol, width, height)
-                dropped += lost
-                continue
             i += 1
-            if kind == 0x8:  # TIME_HIGH
-                high = w & 0xFFF
-                if has_time == 1 and time_high - high >= TIME_HIGH_WRAP_DROP:
-                    time_base += 1 << 24
-                    counters[C_WRAPS] += 1
-                has_time = 1
-                time_high = high
-            elif kind == 0xA:  # EXT_TRIGGER
+            if (w >> 12) == 0xA:  # EXT_TRIGGER
                 g = trig[n_trig]
-                g.t = time_base + (time_high << 12) + time_low
+                g.t = state[S_TIME_BASE] + (state[S_TIME_HIGH] << 12) + state[S_TIME_LOW]
                 g.value = w & 1
                 g.id = (w >> 8) & 0xF
                 n_trig += 1
-            elif kind == 0xE or kind == 0x7 or kind == 0xF:
-                counters[C_SKIPPED] += 1
             else:
-                counters[C_CORRUPT] += 1
-    counters[C_OUT_OF_GEOMETRY] += dropped
-    state[S_HAS_TIME] = has_time
-    state[S_TIME_HIGH] = time_high
-    state[S_TIME_BASE] = time_base
-    state[S_TIME_LOW] = time_low
-    state[S_Y] = y
-    state[S_BASE_X] = base_x
-    state[S_POL] = pol
+                corrupt += 1
+    counters[C_CORRUPT] += corrupt
     return i, n_out, n_trig

@@ -1,4 +1,4 @@
-"""Prophesee ``%`` text headers (RAW EVT 2.0/3.0 and DAT) and geometry resolution.
+"""Prophesee ``%`` text headers (RAW EVT 2.0/2.1/3.0 and DAT) and geometry resolution.
 
 A header is a run of lines that start with ``%``; it ends at the first byte that is not ``%``
 or after ``% end``. Geometry comes from ``% format …;width=W;height=H`` or ``% geometry WxH``,
@@ -73,9 +73,8 @@ def parse_geometry_text(text: str) -> tuple[int, int]:
 
 def header_geometry(header: PropheseeHeader) -> tuple[int, int] | None:
     """The sensor geometry the header states or implies, or None."""
-    fmt = header.get("format")
-    if fmt:
-        opts = dict(p.split("=", 1) for p in fmt.split(";")[1:] if "=" in p)
+    if header.get("format"):
+        opts = _format_options(header)
         if "width" in opts and "height" in opts:
             return int(opts["width"]), int(opts["height"])
     geo = header.get("geometry")
@@ -92,7 +91,7 @@ def header_geometry(header: PropheseeHeader) -> tuple[int, int] | None:
 
 
 def header_evt_version(header: PropheseeHeader) -> str | None:
-    """``"evt3"``/``"evt2"`` from ``% evt 3.0`` or ``% format EVT3;…``, else None."""
+    """``"evt3"``/``"evt2"``/``"evt21"`` from ``% evt 3.0`` or ``% format EVT3;…``, else None."""
     fmt = header.get("format")
     if fmt:
         name = fmt.split(";")[0].strip().upper()
@@ -100,7 +99,7 @@ def header_evt_version(header: PropheseeHeader) -> str | None:
             return "evt3"
         if name in ("EVT2", "EVT2.0"):
             return "evt2"
-        if name == "EVT21":
+        if name in ("EVT21", "EVT2.1"):
             return "evt21"
     evt = header.get("evt")
     if evt:
@@ -111,3 +110,19 @@ def header_evt_version(header: PropheseeHeader) -> str | None:
         if evt.startswith("2"):
             return "evt2"
     return None
+
+
+def _format_options(header: PropheseeHeader) -> dict[str, str]:
+    fmt = header.get("format") or ""
+    return dict(p.split("=", 1) for p in fmt.split(";")[1:] if "=" in p)
+
+
+def header_endianness(header: PropheseeHeader, path: str) -> str:
+    """EVT 2.1 word order: ``"little"`` (the default, what sensors send) or ``"legacy"`` (the
+    32-bit halves swapped), from ``% format EVT21;endianness=…`` or ``% endianness …``."""
+    value = _format_options(header).get("endianness") or header.get("endianness") or "little"
+    value = value.strip().lower()
+    if value not in ("little", "legacy"):
+        raise EventFormatError(f"{path}: EVT 2.1 endianness {value!r} is not supported "
+                               "(little, legacy are)")
+    return value

@@ -17,27 +17,30 @@ from pathlib import Path
 import numpy as np
 
 from edge_ttc.errors import EventFormatError, EventFormatWarning
-from edge_ttc.events import dat, evt2, evt3
+from edge_ttc.events import dat, evt2, evt3, evt21
 from edge_ttc.events.dtype import EVENT_DTYPE, TRIGGER_DTYPE
 from edge_ttc.events.header import (
     MAX_HEADER_BYTES,
+    header_endianness,
     header_evt_version,
     header_geometry,
     parse_geometry_text,
     parse_header,
 )
 
-FORMATS = ("evt3", "evt2", "dat", "aedat4")
+FORMATS = ("evt3", "evt2", "evt21", "dat", "aedat4")
+RAW_VERSIONS = ("evt3", "evt2", "evt21")
 AEDAT4_MAGIC = b"#!AER-DAT4.0"
 BLOCK_BYTES = 4 << 20  # streaming read size: bounded memory, large enough to amortise calls
 TRIGGER_BLOCK = 4096
 MAP_WINDOW = 16 << 20  # bytes of a file mapped at a time when streaming (RSS +16 MB)
 
-_KERNELS: dict[str, tuple[Callable, np.dtype, Callable[[int, int], np.ndarray], int]] = {
-    # format: (kernel, word dtype, state factory, max events per word)
-    "evt3": (evt3.decode_words, np.dtype("<u2"), evt3.new_state, evt3.MAX_EVENTS_PER_WORD),
-    "evt2": (evt2.decode_words, np.dtype("<u4"), evt2.new_state, 1),
-    "dat": (dat.decode_words, np.dtype("<u8"), dat.new_state, 1),
+_KERNELS: dict[str, tuple[Callable, np.dtype, int]] = {
+    # format: (kernel, word dtype, max events per word)
+    "evt3": (evt3.decode_words, np.dtype("<u2"), evt3.MAX_EVENTS_PER_WORD),
+    "evt2": (evt2.decode_words, np.dtype("<u4"), 1),
+    "evt21": (evt21.decode_words, np.dtype("<u8"), evt21.MAX_EVENTS_PER_WORD),
+    "dat": (dat.decode_words, np.dtype("<u8"), 1),
 }
 
 Geometry = tuple[int, int] | str | None
@@ -55,6 +58,7 @@ class RecordingInfo:
     body_offset: int = 0
     size_bytes: int = 0
     geometry_source: str = "header"
+    endianness: str = "little"  # EVT 2.1 only: "legacy" has the 32-bit halves swapped
 
 
 def _as_geometry(geometry: Geometry) -> tuple[int, int] | None:
@@ -110,10 +114,15 @@ def open_recording(path: str | os.PathLike, geometry: Geometry = None) -> Record
     header = parse_header(head, str(p))
     text = "\n".join(header.lines)
     version = header_evt_version(header)
-    if version in ("evt3", "evt2"):
+    endianness = "little"
+    if version in RAW_VERSIONS:
         fmt, body = version, header.body_offset
+        if fmt == "evt21":
+            endianness = header_endianness(header, str(p))
     elif version is not None:
-        raise EventFormatError(f"{p}: RAW encoding {version!r} is not supported (evt2, evt3 are)")
+        raise EventFormatError(
+            f"{p}: RAW encoding {version!r} is not supported ({', '.join(RAW_VERSIONS)} are)"
+        )
     elif "Data file containing" in text or header.get("Version") is not None:
         fmt, body = "dat", header.body_offset + 2
         _check_dat_record(p, head, header.body_offset)
@@ -122,7 +131,8 @@ def open_recording(path: str | os.PathLike, geometry: Geometry = None) -> Record
     (width, height), source = _resolve_geometry(
         p, header_geometry(header), geometry, "header states no geometry"
     )
-    return RecordingInfo(str(p), fmt, width, height, header.as_dict(), body, size, source)
+    return RecordingInfo(str(p), fmt, width, height, header.as_dict(), body, size, source,
+                         endianness)
 
 
 def _check_dat_record(path: Path, head: bytes, offset: int) -> None:
@@ -154,25 +164,33 @@ def _open_aedat4(path: Path, size: int, geometry: Geometry) -> RecordingInfo:
 
 
 class StreamDecoder:
-    """Decode a RAW EVT 2.0/3.0 or DAT body fed in arbitrary byte pieces.
+    """Decode a RAW EVT 2.0/2.1/3.0 or DAT body fed in arbitrary byte pieces.
 
     ``feed(data)`` returns the events completed by ``data``: a new array, or with
     ``copy=False`` a view of the decoder's own buffer that the next call overwrites (no
     allocation per call: what a real-time loop wants). Partial words carry to the next call.
     ``close()`` reports a cut last word as truncation. Counters say what was skipped or
-    dropped; triggers accumulate apart.
+    dropped; triggers accumulate apart. ``endianness="legacy"`` is EVT 2.1's older word order.
     """
 
-    def __init__(self, fmt: str, width: int, height: int, source: str = "<stream>"):
+    def __init__(self, fmt: str, width: int, height: int, source: str = "<stream>",
+                 endianness: str = "little"):
         if fmt not in _KERNELS:
             raise EventFormatError(f"{source}: no streaming decoder for format {fmt!r}")
+        if endianness not in ("little", "legacy") or (endianness == "legacy" and fmt != "evt21"):
+            raise EventFormatError(f"{source}: endianness {endianness!r} is not one of {fmt}'s")
         self.format = fmt
         self.source = source
-        self._kernel, self._word, new_state, self._per_word = _KERNELS[fmt]
-        self._state = new_state(width, height)
+        self._kernel, self._word, self._per_word = _KERNELS[fmt]
+        self._legacy = endianness == "legacy"
+        if fmt == "evt21":
+            self._state = evt21.new_state(width, height, self._legacy)
+        else:
+            self._state = {"evt3": evt3, "evt2": evt2, "dat": dat}[fmt].new_state(width, height)
         self._counters = np.zeros(5, dtype=np.int64)
         self._carry = b""
         self._out = np.empty(0, EVENT_DTYPE)  # reused when feed(copy=False)
+        self._trig = np.empty(TRIGGER_BLOCK, TRIGGER_DTYPE)
         self._triggers: list[np.ndarray] = []
         self.truncated_bytes = 0
 
@@ -198,15 +216,25 @@ class StreamDecoder:
         self._carry = buf[n_words * size :].tobytes()
         return self._decode(buf[: n_words * size].view(self._word), copy)
 
+    def _room(self, words: np.ndarray) -> int:
+        """Output records ``words`` need: one per word for the formats that carry at most one
+        event a word, else the count of events the vector words can hold."""
+        if self.format == "evt3":
+            return evt3.max_events(words) + evt3.MAX_EVENTS_PER_WORD
+        if self.format == "evt21":
+            return evt21.max_events(words, self._legacy) + evt21.MAX_EVENTS_PER_WORD
+        return words.size + 1
+
     def _decode(self, words: np.ndarray, copy: bool) -> np.ndarray:
-        # Most words carry at most one event; vector-dense EVT 3.0 grows the buffer instead.
         if copy:
-            out = np.empty(words.size + 16, EVENT_DTYPE)
+            out = np.empty(self._room(words), EVENT_DTYPE)
         else:
+            # The reused buffer grows when a block needs more (vector-dense), and stays grown:
+            # no counting pass per block.
             if self._out.size < words.size + 16:
                 self._out = np.empty(words.size + 16, EVENT_DTYPE)
             out = self._out
-        trig = np.empty(TRIGGER_BLOCK, TRIGGER_DTYPE)
+        trig = self._trig
         start, n_out, n_trig = 0, 0, 0
         while True:
             start, n_out, n_trig = self._kernel(
@@ -218,14 +246,17 @@ class StreamDecoder:
             if start >= words.size:
                 break
             if out.size - n_out < self._per_word:
-                out = _grow(out, n_out, (words.size - start) * self._per_word)
+                out = _grow(out, n_out, self._room(words[start:]))
                 if not copy:
                     self._out = out
         if n_trig:
             self._triggers.append(trig[:n_trig].copy())
-        if not copy or n_out > 0.75 * out.size:
+        if not copy:
             return out[:n_out]
-        return out[:n_out].copy()
+        # Shrinking in place gives the unused tail back (a large array's pages were never
+        # touched) without the copy a slice's .copy() would make.
+        out.resize(n_out, refcheck=False)
+        return out
 
     def close(self) -> None:
         """End of input: a partial last word is a truncated recording (warned, not raised)."""
@@ -301,7 +332,7 @@ class EventReader:
 
     def _raw_blocks(self, reuse: bool) -> Iterator[np.ndarray]:
         info = self.info
-        dec = StreamDecoder(info.format, info.width, info.height, info.path)
+        dec = StreamDecoder(info.format, info.width, info.height, info.path, info.endianness)
         step = self.block_bytes
         with open(info.path, "rb") as f:
             pos = info.body_offset
@@ -366,7 +397,7 @@ def read_events(path: str | os.PathLike, geometry: Geometry = None) -> np.ndarra
         parts = list(reader.blocks())
         return np.concatenate(parts) if parts else np.empty(0, EVENT_DTYPE)
     # One pass over the memory-mapped body straight into the result: no copy of the file.
-    dec = StreamDecoder(info.format, info.width, info.height, info.path)
+    dec = StreamDecoder(info.format, info.width, info.height, info.path, info.endianness)
     if info.size_bytes > info.body_offset:
         body = np.memmap(info.path, dtype=np.uint8, mode="r", offset=info.body_offset)
         events = dec.feed(body)
