@@ -1,10 +1,11 @@
-"""Writing Prophesee RAW files (EVT 3.0 and EVT 2.0) that Prophesee's tools and third-party
-decoders read: a modern ``%`` header (``% format``, ``% geometry``, ``% end``) and a body in the
-exact word layout the decoders in this package read.
+"""Writing Prophesee RAW files (EVT 3.0, EVT 2.0 and EVT 2.1) that Prophesee's tools and
+third-party decoders read: a modern ``%`` header (``% format``, ``% geometry``, ``% end``) and a
+body in the exact word layout the decoders in this package read.
 
 EVT 3.0 packs events that share a timestamp, row and polarity into vector words where that
-saves space (a VECT_BASE_X plus one VECT_12 per 12 columns, instead of one ADDR_X per event),
-keeping the input order, so a round trip returns the very same array.
+saves space (a VECT_BASE_X plus one VECT_12 per 12 columns, instead of one ADDR_X per event);
+EVT 2.1 packs them, as the sensor does, into one word per 32-column block (x aligned on 32).
+Both keep the input order, so a round trip returns the very same array.
 """
 
 from __future__ import annotations
@@ -30,17 +31,27 @@ EVT2_FILL_STEP = 1 << 26  # TIME_HIGH units (64 µs): a quarter of the 28-bit ra
 MAX_START_US = 1 << 30  # first timestamps past this need too many leading TIME_HIGH words
 
 
+# format: (name in "% format", "% evt" version, word dtype)
+_FORMATS = {
+    "evt3": ("EVT3", "3.0", np.uint16),
+    "evt2": ("EVT2", "2.0", np.uint32),
+    "evt21": ("EVT21", "2.1", np.uint64),
+}
+
+
 def _header(fmt: str, width: int, height: int) -> bytes:
     date = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M:%S")
-    name = "EVT3" if fmt == "evt3" else "EVT2"
+    name, version, _ = _FORMATS[fmt]
     lines = [
         f"% date {date}",
-        f"% evt {'3.0' if fmt == 'evt3' else '2.0'}",
+        f"% evt {version}",
         f"% format {name};height={height};width={width}",
         f"% geometry {width}x{height}",
         f"% generator edge-ttc {__version__}",
-        "% end",
     ]
+    if fmt == "evt21":
+        lines.append("% endianness little")  # as OpenEB writes it; the default order
+    lines.append("% end")
     return ("\n".join(lines) + "\n").encode("ascii")
 
 
@@ -164,11 +175,66 @@ def _encode_evt2(t, x, y, p, tt, tv, tid, out, state):
     return n
 
 
+EVT21_TIME_HIGH = np.int64(0x8) << 60
+EVT21_TRIGGER = np.int64(0xA) << 60
+
+
+@nb.njit(cache=True, nogil=True)
+def _evt21_time(out, n, t, state):
+    high = t >> 6
+    cur = state[0]
+    if high != cur:
+        h = (0 if high >= (1 << 28) else high) if cur < 0 else cur + EVT2_FILL_STEP
+        while h < high:
+            out[n] = EVT21_TIME_HIGH | ((h & 0xFFFFFFF) << 32)
+            n += 1
+            h += EVT2_FILL_STEP
+        out[n] = EVT21_TIME_HIGH | ((high & 0xFFFFFFF) << 32)
+        n += 1
+        state[0] = high
+    return n
+
+
+@nb.njit(cache=True, nogil=True)
+def _encode_evt21(t, x, y, p, tt, tv, tid, out, state):
+    """Events and triggers (both sorted by t, merged by time) into 64-bit words: the events
+    from ``i`` on that share t, y, p and the 32-column block of event ``i``, with x increasing,
+    go into one CD word."""
+    n = 0
+    i = 0
+    k = 0
+    n_ev = t.shape[0]
+    n_tr = tt.shape[0]
+    while i < n_ev or k < n_tr:
+        if k < n_tr and (i >= n_ev or tt[k] <= t[i]):
+            n = _evt21_time(out, n, tt[k], state)
+            out[n] = (EVT21_TRIGGER | ((tt[k] & 0x3F) << 54) | (np.int64(tid[k]) << 40)
+                      | (np.int64(tv[k]) << 32))
+            n += 1
+            k += 1
+            continue
+        n = _evt21_time(out, n, t[i], state)
+        base = np.int64(x[i]) & ~31
+        mask = np.int64(0)
+        last_x = np.int64(-1)
+        j = i
+        while (j < n_ev and t[j] == t[i] and y[j] == y[i] and p[j] == p[i]
+               and np.int64(x[j]) > last_x and np.int64(x[j]) < base + 32):
+            last_x = np.int64(x[j])
+            mask |= np.int64(1) << (last_x - base)
+            j += 1
+        out[n] = ((np.int64(p[i]) << 60) | ((t[i] & 0x3F) << 54) | (base << 43)
+                  | (np.int64(y[i]) << 32) | mask)
+        n += 1
+        i = j
+    return n
+
+
 def _validate(events: np.ndarray, triggers: np.ndarray, width: int, height: int, fmt: str):
     if events.dtype != EVENT_DTYPE:
         raise EventFormatError(f"events must have EVENT_DTYPE, got {events.dtype}")
-    if fmt not in ("evt3", "evt2"):
-        raise EventFormatError(f"cannot write format {fmt!r}: choose 'evt3' or 'evt2'")
+    if fmt not in _FORMATS:
+        raise EventFormatError(f"cannot write format {fmt!r}: choose one of {', '.join(_FORMATS)}")
     if not (0 < width <= 2048 and 0 < height <= 2048):
         raise EventFormatError(f"geometry {width}x{height} does not fit 11-bit RAW addresses")
     for name, arr in (("events", events), ("triggers", triggers)):
@@ -206,8 +272,8 @@ def write_events(
     _validate(events, triggers, width, height, format)
     path = Path(path)
     tmp = path.with_name(path.name + ".part")
-    encode = _encode_evt3 if format == "evt3" else _encode_evt2
-    word = np.uint16 if format == "evt3" else np.uint32
+    encode = {"evt3": _encode_evt3, "evt2": _encode_evt2, "evt21": _encode_evt21}[format]
+    word = _FORMATS[format][2]
     state = np.array([-1, -1, -1], dtype=np.int64)  # time high, time low, y
     try:
         with tmp.open("wb") as f:
@@ -231,7 +297,7 @@ def _fill_words(fmt: str, ev: np.ndarray, tr: np.ndarray, state: np.ndarray) -> 
         return 0
     t_max = max(int(a[-1]) for a in ts)
     t_min = min(int(a[0]) for a in ts)
-    unit, step = (4096, EVT3_FILL_STEP) if fmt == "evt3" else (64, EVT2_FILL_STEP)
+    unit, step = (4096, EVT3_FILL_STEP) if fmt == "evt3" else (64, EVT2_FILL_STEP)  # 2.0, 2.1
     start = state[0] if state[0] >= 0 else 0
     return (max(t_max // unit - start, 0) + (t_max - t_min) // unit) // step + 2
 
