@@ -1,5 +1,6 @@
-"""Writer/reader round trips (EVT 3.0 and EVT 2.0) on random streams, including streams that
-cross the EVT 3.0 24-bit and the EVT 2.0 34-bit time wraps, and chunked reads at every size."""
+"""Writer/reader round trips (EVT 3.0 and EVT 2.0; EVT 2.1 in the triggers, chunked and split
+tests) on random streams, including streams that cross the EVT 3.0 24-bit and the EVT 2.0 34-bit
+time wraps, and chunked reads at every size."""
 
 from __future__ import annotations
 
@@ -98,7 +99,7 @@ def test_triggers_roundtrip(tmp_path):
     tr = np.zeros(7, TRIGGER_DTYPE)
     tr["t"] = np.sort(rng.integers(0, 30_000_000, 7))
     tr["value"], tr["id"] = [0, 1, 0, 1, 0, 1, 0], [0, 0, 1, 1, 2, 3, 0]
-    for fmt in ("evt3", "evt2"):
+    for fmt in ("evt3", "evt2", "evt21"):
         path, back = _roundtrip(tmp_path, ev, fmt, triggers=tr)
         assert np.array_equal(back, ev)
         assert np.array_equal(read_triggers(path), tr)
@@ -128,7 +129,7 @@ def test_chunked_reading_every_chunk_size(tmp_path):
         y, p, width = int(rng.integers(0, H)), int(rng.integers(0, 2)), int(rng.integers(1, 15))
         rows += [(t, x, y, p) for x in range(200, 200 + width)]  # row runs: vector words
     ev = np.array(rows, dtype=EVENT_DTYPE)
-    for fmt in ("evt3", "evt2"):
+    for fmt in ("evt3", "evt2", "evt21"):
         path = write_events(tmp_path / f"c.{fmt}.raw", ev, W, H, format=fmt)
         whole = read_events(path)
         assert np.array_equal(whole, ev)
@@ -144,7 +145,7 @@ def test_chunked_reading_every_chunk_size(tmp_path):
 def test_stream_decoder_split_at_every_byte(tmp_path):
     ev = np.array([(5000 + i // 7, 100 + i % 7 * 2, 50 + i // 7, i % 2) for i in range(70)],
                   dtype=EVENT_DTYPE)
-    for fmt in ("evt3", "evt2"):
+    for fmt in ("evt3", "evt2", "evt21"):
         path = write_events(tmp_path / f"s.{fmt}.raw", ev, W, H, format=fmt)
         body = path.read_bytes()[_body_offset(path):]
         for cut in range(len(body) + 1):
@@ -165,7 +166,7 @@ def test_streaming_across_map_windows_and_without_mmap(tmp_path, monkeypatch):
     ev = np.zeros(n, EVENT_DTYPE)
     ev["t"] = np.sort(rng.integers(0, 2_000_000, n))
     ev["x"], ev["y"], ev["p"] = rng.integers(0, W, n), rng.integers(0, H, n), rng.integers(0, 2, n)
-    for fmt in ("evt3", "evt2"):
+    for fmt in ("evt3", "evt2", "evt21"):
         path = write_events(tmp_path / f"m.{fmt}.raw", ev, W, H, format=fmt)
         whole = read_events(path)
         assert np.array_equal(whole, ev)

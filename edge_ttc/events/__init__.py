@@ -1,4 +1,4 @@
-"""Event data: the one dtype, readers for Prophesee RAW (EVT 2.0/3.0), DAT and AEDAT4, writers.
+"""Event data: the one dtype, readers for Prophesee RAW (EVT 2.0/2.1/3.0), DAT and AEDAT4, writers.
 
 Public API::
 
@@ -7,7 +7,7 @@ Public API::
     iter_events(path, chunk_events=None, window_us=None, geometry=None)  # bounded memory
     read_triggers(path, geometry=None) -> np.ndarray          # external triggers, TRIGGER_DTYPE
     open_recording(path, geometry=None) -> RecordingInfo      # format, width, height, header
-    write_events(path, events, width, height, format="evt3", triggers=None)
+    write_events(path, events, width, height, format="evt3", triggers=None)  # evt3/evt2/evt21
     StreamDecoder(format, width, height)                      # bytes in any pieces -> events
 
 Formats are recognised by content, never by file extension. ``geometry`` is ``(width, height)``

@@ -16,7 +16,7 @@ PEAK_BIN_US = 1000  # peak rate is the busiest 1 ms
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("file", nargs="?", help="recording (EVT 3.0 / EVT 2.0 RAW, DAT, AEDAT4)")
+    parser.add_argument("file", nargs="?", help="recording (EVT 3.0 / 2.1 / 2.0 RAW, DAT, AEDAT4)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument(
         "--geometry", metavar="WxH", help="sensor size, for files whose header does not state it"

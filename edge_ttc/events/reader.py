@@ -31,7 +31,9 @@ from edge_ttc.events.header import (
 FORMATS = ("evt3", "evt2", "evt21", "dat", "aedat4")
 RAW_VERSIONS = ("evt3", "evt2", "evt21")
 AEDAT4_MAGIC = b"#!AER-DAT4.0"
-BLOCK_BYTES = 4 << 20  # streaming read size: bounded memory, large enough to amortise calls
+# Streaming read size: large enough to amortise a call, small enough that the events of a block
+# (up to 13 bytes per word) stay in the core's cache (4 MB blocks streamed 1.3-2x slower).
+BLOCK_BYTES = 256 << 10
 TRIGGER_BLOCK = 4096
 MAP_WINDOW = 16 << 20  # bytes of a file mapped at a time when streaming (RSS +16 MB)
 
@@ -229,10 +231,11 @@ class StreamDecoder:
         if copy:
             out = np.empty(self._room(words), EVENT_DTYPE)
         else:
-            # The reused buffer grows when a block needs more (vector-dense), and stays grown:
-            # no counting pass per block.
+            # The reused buffer holds a record per word at least, is sized by counting only
+            # when it must be replaced, and grows when a block needs more (vector-dense): no
+            # counting pass per block.
             if self._out.size < words.size + 16:
-                self._out = np.empty(words.size + 16, EVENT_DTYPE)
+                self._out = np.empty(max(self._room(words), words.size + 16), EVENT_DTYPE)
             out = self._out
         trig = self._trig
         start, n_out, n_trig = 0, 0, 0
