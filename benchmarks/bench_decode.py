@@ -1,4 +1,4 @@
-"""Decode speed against faery and expelliarmus, and streaming RSS; prints JSON.
+"""Decode speed per stream against faery, expelliarmus and evlib, and streaming RSS; prints JSON.
 
 Same as `edge-ttc bench decode --json` (see its --help). Peers are optional:
 `pip install -e '.[bench]'`.
