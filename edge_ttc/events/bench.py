@@ -285,12 +285,12 @@ def _peers(row: dict, n: int) -> dict[str, float]:
 
 
 def stream_rss(path: Path, min_bytes: int) -> dict:
-    """Stream a file of at least ``min_bytes`` (the body repeated; time keeps wrapping forward)
-    in a fresh process and report its peak RSS."""
+    """Stream a file of at least ``min_bytes`` (the body repeated) in a fresh process and
+    report its peak RSS."""
     big = path.with_name(path.stem + f"_x{min_bytes >> 20}MiB.raw")
     if not big.exists() or big.stat().st_size < min_bytes:
         data = path.read_bytes()
-        end = data.index(b"% end\n") + 6
+        end = parse_header(data[:MAX_HEADER_BYTES], str(path)).body_offset
         with big.open("wb") as f:
             f.write(data[:end])
             written = end
