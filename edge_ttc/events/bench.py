@@ -243,7 +243,7 @@ def _time(fn: Callable[[], int] | None, repeat: int) -> dict | None:
     except BaseException as exc:  # a peer's Rust panic is a BaseException
         first = (str(exc).splitlines() or [""])[0][:200]
         return {"error": f"{type(exc).__name__}: {first}"}
-    return {"mev_s": round(n / seconds / 1e6, 1), "events": n}
+    return {"mev_s": round(n / seconds / 1e6, 1), "events": n, "seconds": seconds}
 
 
 def bench_stream(path: Path, fmt: str, repeat: int) -> dict:
@@ -274,14 +274,16 @@ def _ratio(result: dict, mode: str) -> None:
         peer_mode, peers = "whole", _peers(result["whole"], n)
     if not peers:
         return
-    fastest = max(peers, key=peers.get)
+    fastest = min(peers, key=peers.get)
     row["fastest_peer"] = fastest if peer_mode == mode else f"{fastest} ({peer_mode})"
-    row["ratio_vs_fastest_peer"] = round(row[OURS]["mev_s"] / peers[fastest], 2)
+    # From the times, not the rounded rates (a slow peer on a small stream rounds to 0).
+    row["ratio_vs_fastest_peer"] = round(peers[fastest] / row[OURS]["seconds"], 2)
 
 
 def _peers(row: dict, n: int) -> dict[str, float]:
-    return {k: v["mev_s"] for k, v in row.items()
-            if k in PEERS and v and "mev_s" in v and v["events"] == n}
+    """Peers that read all ``n`` events, with their best times."""
+    return {k: v["seconds"] for k, v in row.items()
+            if k in PEERS and v and "seconds" in v and v["events"] == n}
 
 
 def stream_rss(path: Path, min_bytes: int) -> dict:
