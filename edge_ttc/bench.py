@@ -44,7 +44,15 @@ def machine() -> dict:
 
 
 def run(args) -> int:
-    result = {"benchmark": args.benchmark, **args._bench(args), "machine": machine()}
+    from edge_ttc.runtime.realtime import cpu_probe_s, cpu_times, steal_pct
+
+    # The phase of a shared VM, before and after: a ratio is measured within one run, but
+    # the absolute rates beside it mean little without it.
+    probe, ticks = cpu_probe_s(), cpu_times()
+    figures = args._bench(args)
+    phase = {"cpu_probe_s": probe, "cpu_steal_pct": steal_pct(ticks, cpu_times()),
+             "cpu_probe_after_s": cpu_probe_s()}
+    result = {"benchmark": args.benchmark, **figures, "machine": {**machine(), **phase}}
     if args.json:
         print(json.dumps(result))
     else:

@@ -258,11 +258,16 @@ def latency_block() -> list[str]:
     first, last = started[0], started[-1]
     when = f"{first}–{last[11:]}" if first[:10] == last[:10] else f"{first} to {last}"
     steal = [r["machine"].get("cpu_steal_pct", 0) for _, r in cases]
+    probes = [p for _, r in cases for p in (r["machine"].get("cpu_probe_s"),
+                                             r["machine"].get("cpu_probe_after_s")) if p]
+    phase = (f"; CPU probe (a 10 M-step CPython loop, about 0.3 s calm, 0.6-0.75 s slow) "
+             f"{min(probes):.2f}–{max(probes):.2f} s" if probes else
+             "; no CPU probe recorded")
     return [*_para(
         "`edge-ttc profile --reference`: simulated shots paced at the sensor clock with "
         "uniform background events, frames to a pty read by `edge-ttc listen` in another "
         f"process; run {when} UTC on {' / '.join(machines)}, a shared VM (hypervisor steal "
-        f"{min(steal):g}–{max(steal):g} %). `normal`: `--set latency.rt_priority=0`. "
+        f"{min(steal):g}–{max(steal):g} %{phase}). `normal`: `--set latency.rt_priority=0`. "
         "Every case: [profiles/reports/](profiles/reports/README.md); stage by stage: "
         "[docs/benchmarks.md](docs/benchmarks.md)."), "", *rows]
 

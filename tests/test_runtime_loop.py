@@ -304,6 +304,7 @@ def test_profile_writes_the_report_files_and_keys(dart_recording, dart_model, tm
     assert (tmp_path / "p" / "latency.md").read_text().startswith("# Latency")
     steal = rep["machine"]["cpu_steal_pct"]  # None only where /proc/stat cannot be read
     assert steal is None or 0.0 <= steal <= 100.0
+    assert rep["machine"]["cpu_probe_s"] > 0 and rep["machine"]["cpu_probe_after_s"] > 0
     # which export ran, not just which checkpoint: the file's own hash and its ensemble
     import hashlib
 
@@ -421,6 +422,16 @@ def test_the_profile_summary_flags_a_run_the_hypervisor_slowed():
     assert _steal_note({"machine": {"cpu_steal_pct": 27.1}}).startswith(", CPU steal 27.1 % (high")
     assert _steal_note({"machine": {"cpu_steal_pct": 0.8}}) == ", CPU steal 0.8 %"
     assert _steal_note({"machine": {"cpu_steal_pct": None}}) == "" == _steal_note({})
+    slow = {"machine": {"cpu_steal_pct": 0.0, "cpu_probe_s": 0.71}}
+    assert _steal_note(slow) == ", CPU probe 0.71 s (slow), CPU steal 0.0 %"
+
+
+def test_the_cpu_probe_times_a_plain_loop():
+    from edge_ttc.runtime.realtime import cpu_probe_s, phase_words
+
+    short, long_ = cpu_probe_s(200_000), cpu_probe_s(2_000_000)
+    assert 0 < short < long_  # ten times the steps cannot take less time
+    assert phase_words(0.3) == "probe 0.30 s (calm)" and phase_words(None) == "probe not taken"
 
 
 def _fake_reference(monkeypatch, calls: list, run: int):

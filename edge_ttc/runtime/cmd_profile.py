@@ -80,7 +80,7 @@ def profile_once(args, profile_spec: str, source_spec: str, rate: float, repeat:
     (the reference recordings live in a temporary folder that is gone afterwards)."""
     from edge_ttc.runtime import session as S
     from edge_ttc.runtime.infer import model_id
-    from edge_ttc.runtime.realtime import cpu_times, machine, steal_pct
+    from edge_ttc.runtime.realtime import cpu_probe_s, cpu_times, machine, steal_pct
     from edge_ttc.runtime.report import build_report, write_reports
     from edge_ttc.runtime.sources import Burst, open_source
 
@@ -101,6 +101,7 @@ def profile_once(args, profile_spec: str, source_spec: str, rate: float, repeat:
     else:
         port = "" if args.serial in ("none", "") else args.serial
     m = machine()
+    m["cpu_probe_s"] = cpu_probe_s()
     ticks = cpu_times()
     try:
         if port:
@@ -110,6 +111,7 @@ def profile_once(args, profile_spec: str, source_spec: str, rate: float, repeat:
         with open(out / "alerts.jsonl", "w") as fh:
             result, _ = S.Session(profile, runner, model_path, source, link, opts).run([fh])
         m["cpu_steal_pct"] = steal_pct(ticks, cpu_times())
+        m["cpu_probe_after_s"] = cpu_probe_s()
     finally:
         if link is not None:
             link.flush(2.0)
@@ -156,16 +158,27 @@ def _line(r: dict, where) -> str:
             + _steal_note(r))
 
 
+def _probe_cell(m: dict) -> str:
+    before, after = m.get("cpu_probe_s"), m.get("cpu_probe_after_s")
+    if before is None:
+        return "–"
+    return f"{before:g}" if after is None else f"{before:g} / {after:g}"
+
+
 HIGH_STEAL_PCT = 5.0  # the shared VM's slow phases measured 20-35 %
 
 
 def _steal_note(r: dict) -> str:
-    steal = r.get("machine", {}).get("cpu_steal_pct")
+    from edge_ttc.runtime.realtime import phase_words
+
+    m = r.get("machine", {})
+    steal, probe = m.get("cpu_steal_pct"), m.get("cpu_probe_s")
+    note = "" if probe is None else f", CPU {phase_words(probe)}"
     if steal is None:
-        return ""
+        return note
     high = (" (high: these figures include the hypervisor's delays)"
             if steal >= HIGH_STEAL_PCT else "")
-    return f", CPU steal {steal} %{high}"
+    return f"{note}, CPU steal {steal} %{high}"
 
 
 def reference(args: argparse.Namespace) -> int:
@@ -262,11 +275,13 @@ def _index(rows) -> str:
         "The machine these ran on is",
         "shared and noisy: figures vary between runs; each report records the machine, its",
         "load average when it started, and the share of CPU time the hypervisor gave to other",
-        "guests while it ran (*steal*, from /proc/stat).",
+        "guests while it ran (*steal*, from /proc/stat), and the machine's phase: the seconds",
+        "a 10 M-step CPython loop took before and after the case (*probe*; this VM runs it in",
+        "about 0.3 s when calm and 0.6-0.75 s in its slow phases, with no steal showing).",
         "",
         "| case | started (UTC) | laps | steps | e2e p50 | p95 | p99 | max (ms) | budget | misses "
-        "| shed | load | steal % |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| shed | load | steal % | probe s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, _variant, _rate, repeat, r in rows:
         e = r["end_to_end_ms"]
@@ -277,7 +292,8 @@ def _index(rows) -> str:
                      f"{e['p50']} | "
                      f"{e['p95']} | {e['p99']} | {e['max']} | {r['budget_ms']:g} | "
                      f"{r['deadline_misses']} ({r['deadline_miss_pct']} %) | "
-                     f"{r['shed_readouts']} | {load} | {'–' if steal is None else steal} |")
+                     f"{r['shed_readouts']} | {load} | {'–' if steal is None else steal} | "
+                     f"{_probe_cell(r.get('machine', {}))} |")
     models = {r["profile"]: r for *_, r in rows}
     lines += ["", "Models (checkpoint sha256; the file's, and its ensemble, where recorded):"]
     for name, r in sorted(models.items()):

@@ -24,6 +24,7 @@ import ctypes.util
 import gc
 import os
 import sys
+import time
 
 PR_SET_TIMERSLACK = 29
 SWITCH_INTERVAL_S = 1e-4
@@ -110,6 +111,28 @@ def steal_pct(before: tuple[int, int] | None, after: tuple[int, int] | None) -> 
     if before is None or after is None or after[1] <= before[1]:
         return None
     return round(100.0 * (after[0] - before[0]) / (after[1] - before[1]), 2)
+
+
+PROBE_ITERATIONS = 10_000_000
+CALM_PROBE_S = 0.45  # this VM's calm phase ran the probe in 0.30 s, its slow phases 0.6-0.75 s
+
+
+def cpu_probe_s(iterations: int = PROBE_ITERATIONS) -> float:
+    """Seconds a plain CPython loop of ``iterations`` steps takes now: the machine's phase.
+
+    A shared VM's speed changes by the hour without any steal showing; a latency figure
+    is read against this (taken before and after the run) rather than against the CPU model."""
+    start = time.perf_counter()
+    for _ in range(iterations):
+        pass
+    return round(time.perf_counter() - start, 3)
+
+
+def phase_words(probe_s: float | None) -> str:
+    """``probe 0.31 s (calm)``: the probe as reports print it."""
+    if probe_s is None:
+        return "probe not taken"
+    return f"probe {probe_s:.2f} s ({'calm' if probe_s <= CALM_PROBE_S else 'slow'})"
 
 
 def machine() -> dict:

@@ -126,7 +126,10 @@ def markdown(r: dict, title: str = "", png: str | None = None) -> str:
                      f" usable CPUs, load average at start {m.get('load_average')}"
                      + (f", started {m['started_utc']}" if m.get("started_utc") else "")
                      + (f", CPU time stolen by the hypervisor during the run "
-                        f"{m['cpu_steal_pct']} %" if m.get("cpu_steal_pct") is not None else ""))
+                        f"{m['cpu_steal_pct']} %" if m.get("cpu_steal_pct") is not None else "")
+                     + (f", CPU probe (10 M-step CPython loop) {m['cpu_probe_s']} s before and "
+                        f"{m.get('cpu_probe_after_s', '?')} s after" if m.get("cpu_probe_s")
+                        is not None else ""))
     ser = r.get("serial")
     if ser:
         lines.append(f"- serial: {json.dumps(ser, default=_plain)}")
