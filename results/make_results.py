@@ -54,6 +54,25 @@ def _training(profile: str) -> dict | None:
     return _json(path) if path.is_file() else None
 
 
+def _stage1(profile: str) -> dict | None:
+    """The training log of the checkpoint a warm start continued from, where it is kept."""
+    path = ROOT / "profiles" / "checkpoints" / f"{profile}.stage1.metrics.json"
+    return _json(path) if path.is_file() else None
+
+
+def _minutes(t: dict) -> float:
+    return t["epochs"][-1]["elapsed_s"] / 60
+
+
+def trained_words(profile: str, t: dict) -> str:
+    """``20 epochs in 44 min`` or, for a warm start, both stages."""
+    first = _stage1(profile) if t["train_config"].get("init_from") else None
+    if first is None:
+        return f"{len(t['epochs'])} epochs in {_minutes(t):.0f} min"
+    return (f"{len(first['epochs'])} epochs in {_minutes(first):.0f} min on nominal recordings, "
+            f"then {len(t['epochs'])} in {_minutes(t):.0f} min on randomised and nominal ones")
+
+
 # ---- RESULTS.md ------------------------------------------------------------------------------
 
 def model_section(profile: str, commands: list[str]) -> list[str]:
@@ -231,9 +250,7 @@ def accuracy_block() -> list[str]:
     sets = ", ".join(f"{r['n_recordings']} {p} recordings" for p, r in reps.items())
     dates = ", ".join(f"`profiles/models/{p}.eval.json` of {file_date(_eval_path(p))}"
                       for p in PROFILES)
-    trained = ", ".join(
-        f"{p} {len(t['epochs'])} epochs in {t['epochs'][-1]['elapsed_s'] / 60:.0f} min"
-        for p, t in logs.items() if t)
+    trained = "; ".join(f"{p} {trained_words(p, t)}" for p, t in logs.items() if t)
     device = sorted({f"{t['device'].upper()} (torch {t['torch']})" for t in logs.values() if t})
     return [*_para(
         f"The bundled models on held-out simulated recordings ({sets}; seeds disjoint from "
@@ -317,13 +334,16 @@ def model_facts_block() -> list[str]:
                                   f"(sha256 `{c['checkpoint_sha256'][:12]}…`)")
         rows["training"].append(
             f"`{' '.join(t['command'])}`: "
-            f"{len(t['epochs'])} epochs, best {t['best_epoch']}, "
-            f"{t['epochs'][-1]['elapsed_s'] / 60:.1f} min" if t else "no log")
+            f"{len(t['epochs'])} epochs, best {t['best_epoch']}, {_minutes(t):.1f} min"
+            + (f" (warm start; in all {trained_words(p, t)})"
+               if t["train_config"].get("init_from") else "") if t else "no log")
         rows["training data"].append(
             f"{t['examples']['train']} examples (`{t['data']}`, hash `{c['dataset_hash'][:12]}…`)"
             if t else f"hash `{c['dataset_hash'][:12]}…`")
+        track = (f"τ Kalman track (relative std {sm.tau_rel_std:g}, drift {sm.tau_process:g})"
+                 if sm.tau_filter == "kalman" else "raw τ")
         rows["smoother"].append(f"forgetting {sm.forgetting:g}, likelihood power "
-                                f"{sm.likelihood_power:g}, `{sm.decision}` "
+                                f"{sm.likelihood_power:g}, `{sm.decision}`, {track} "
                                 f"(`profiles/{p}.toml`)")
         rows["evaluation"].append(f"[`{p}.eval.json`]({p}.eval.json)")
     out = ["| | " + " | ".join(rows[""]) + " |", "|---|" + "---|" * len(PROFILES)]
