@@ -260,6 +260,37 @@ class SerialConfig:
             raise ConfigError("[serial] need 0 < reconnect_min_s <= reconnect_max_s")
 
 
+MAVLINK_ACTIONS = ("none", "report", "ascend_or_descend", "move_horizontally",
+                   "move_perpendicular", "rtl", "hover")  # MAV_COLLISION_ACTION, in value order
+
+
+@dataclass(frozen=True)
+class MavlinkConfig:
+    """``[mavlink]``: the MAVLink 2 COLLISION output (``edge-ttc run --mavlink URL``).
+
+    ``action`` is the MAV_COLLISION_ACTION the alerts recommend, by name in lower case.
+    """
+
+    action: str = "report"
+    system_id: int = 1  # a companion component speaks for its vehicle: the autopilot's id
+    component_id: int = 196  # MAV_COMP_ID_OBSTACLE_AVOIDANCE
+    heartbeat_hz: float = 1.0
+    baud: int = 57600  # a serial URL without ,BAUD
+    queue_frames: int = 64
+    reconnect_min_s: float = 0.05
+    reconnect_max_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.action not in MAVLINK_ACTIONS:
+            raise ConfigError(f"[mavlink] action {self.action!r}: one of {list(MAVLINK_ACTIONS)}")
+        if not (1 <= self.system_id <= 255 and 1 <= self.component_id <= 255):
+            raise ConfigError("[mavlink] system_id and component_id must be in 1..255")
+        if self.heartbeat_hz <= 0 or self.baud <= 0 or self.queue_frames < 1:
+            raise ConfigError("[mavlink] heartbeat_hz and baud must be > 0, queue_frames >= 1")
+        if not 0 < self.reconnect_min_s <= self.reconnect_max_s:
+            raise ConfigError("[mavlink] need 0 < reconnect_min_s <= reconnect_max_s")
+
+
 @dataclass(frozen=True)
 class LatencyConfig:
     """``[latency]``: the per-step budget and how the real-time loop uses the machine.
@@ -313,6 +344,7 @@ class Profile:
     alerts: AlertConfig = AlertConfig()
     serial: SerialConfig = SerialConfig()
     latency: LatencyConfig = LatencyConfig()
+    mavlink: MavlinkConfig = MavlinkConfig()
     name: str = ""
     description: str = ""
     source: str | None = field(default=None, compare=False)
@@ -331,6 +363,10 @@ class Profile:
         """Plain JSON-able form (tuples become lists); ``source`` is left out."""
         out = {f.name: plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
         out.pop("source")
+        # Left out while it is the default: dataset plans and checkpoints compare profile
+        # dicts, and those made before the section existed must still compare equal.
+        if self.mavlink == MavlinkConfig():
+            out.pop("mavlink")
         return out
 
 

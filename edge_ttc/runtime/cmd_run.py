@@ -58,6 +58,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--predictions", metavar="OUT.npz",
                         help="save every processed readout's network outputs and posteriors")
     parser.add_argument("--quiet", action="store_true", help="do not print alerts on stdout")
+    parser.add_argument("--mavlink", metavar="URL", help="also send each alert as a MAVLink 2 "
+                        "COLLISION, with a 1 Hz HEARTBEAT: udpout:HOST:PORT or DEVICE[,BAUD] "
+                        "(needs the [mavlink] extra)")
 
 
 def parse_affinity(text: str | None) -> tuple[int, ...] | None:
@@ -109,11 +112,13 @@ def run(args: argparse.Namespace) -> int:
         streams.append(alerts_fh)
     if not link and not args.quiet:
         streams.append(sys.stdout)
+    mav = _open_mavlink(args, profile)
     m = machine()
     ticks = cpu_times()
     old_term = signal.signal(signal.SIGTERM, _interrupt)  # a service stop ends like ^C
     try:
-        result, _ = S.Session(profile, runner, model_path, source, link, opts).run(streams)
+        result, _ = S.Session(profile, runner, model_path, source, _out_link(link, mav),
+                              opts).run(streams)
     finally:
         m["cpu_steal_pct"] = steal_pct(ticks, cpu_times())
         signal.signal(signal.SIGTERM, old_term)
@@ -122,10 +127,15 @@ def run(args: argparse.Namespace) -> int:
             link.close()
         if alerts_fh:
             alerts_fh.close()
+        if mav is not None:
+            mav.flush(1.0)
+            mav.close()
     report = build_report(result, profile=profile.name, model=str(model_path),
                           source=source.describe(), machine=m,
                           command="edge-ttc " + " ".join(sys.argv[1:]),
                           serial=S.link_report(link))
+    if mav is not None:
+        report["mavlink"] = mav.stats()
     if args.report:
         write_reports(Path(args.report).parent, report, result.rows,
                       title=f"{profile.name}: {args.source}")
@@ -137,6 +147,23 @@ def run(args: argparse.Namespace) -> int:
         np.savez(args.predictions, **result.predictions)
     print(summary_line(report), file=sys.stderr)
     return 0
+
+
+def _open_mavlink(args, profile):
+    """The MAVLink link of --mavlink (pymavlink is imported only then), or None."""
+    if not getattr(args, "mavlink", None):
+        return None
+    from edge_ttc.runtime.mavlink import open_mavlink
+
+    return open_mavlink(args.mavlink, profile.mavlink)
+
+
+def _out_link(link, mav):
+    if mav is None:
+        return link
+    from edge_ttc.runtime.mavlink import with_mavlink
+
+    return with_mavlink(link, mav)
 
 
 def _interrupt(signum, frame) -> None:
