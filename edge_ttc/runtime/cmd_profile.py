@@ -17,7 +17,7 @@ import tempfile
 from pathlib import Path
 
 from edge_ttc.hashing import file_sha256
-from edge_ttc.runtime.cmd_run import add_common, loop_options
+from edge_ttc.runtime.cmd_run import add_common, live_kwargs, loop_options
 
 HELP = "benchmark the real-time loop on a recording: per-stage and end-to-end latency reports"
 
@@ -91,7 +91,7 @@ def profile_once(args, profile_spec: str, source_spec: str, rate: float, repeat:
     burst = Burst.parse(args.burst) if args.burst else None
     source = open_source(source_spec, profile, geometry=args.geometry, repeat=repeat,
                          rate_mev_s=rate, burst=burst, paced=opts.mode == "paced",
-                         seed=args.seed)
+                         seed=args.seed, **live_kwargs(args))
     out.mkdir(parents=True, exist_ok=True)
     receiver = link = None
     if args.serial == "pty":

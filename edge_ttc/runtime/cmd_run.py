@@ -45,6 +45,13 @@ def add_common(parser: argparse.ArgumentParser, source_required: bool = True) ->
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="SECTION.KEY=VALUE", help="override a profile value "
                         "(repeatable), e.g. alerts.tau_on_s=0.04")
+    parser.add_argument("--follow", action="store_true",
+                        help="the --source RAW file is still being written: read it as it "
+                             "grows (a live source) until --idle-seconds pass without new "
+                             "bytes, or ^C")
+    parser.add_argument("--idle-seconds", type=float, metavar="S",
+                        help="a live source (--follow, tcp://, inivation) ends after S "
+                             "seconds without new data (default 5)")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -80,7 +87,8 @@ def parse_affinity(text: str | None) -> tuple[int, ...] | None:
 def loop_options(args, record_predictions: bool = False):
     from edge_ttc.runtime.loop import LoopOptions
 
-    mode = "live" if args.source == "-" else ("paced" if args.realtime else "fast")
+    mode = "live" if args.source == "-" or _live(args) else \
+        ("paced" if args.realtime else "fast")
     return LoopOptions(mode=mode, workers=args.workers, early_readout_us=args.early_readout_us,
                        speed=args.speed, max_seconds=args.max_seconds,
                        record_predictions=record_predictions,
@@ -101,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     opts = loop_options(args, record_predictions=bool(args.predictions))
     runner, model_path = S.open_model(profile, args.model)
     source = open_source(args.source, profile, geometry=args.geometry,
-                         paced=opts.mode == "paced")
+                         paced=opts.mode == "paced", **live_kwargs(args))
     port = args.serial if args.serial is not None else profile.serial.port
     port = "" if port in ("none", "-") else port
     link = S.open_link(profile, port, args.baud, model_id(runner.contract, runner.path)) \
@@ -147,6 +155,18 @@ def run(args: argparse.Namespace) -> int:
         np.savez(args.predictions, **result.predictions)
     print(summary_line(report), file=sys.stderr)
     return 0
+
+
+def _live(args) -> bool:
+    from edge_ttc.runtime.sources import is_live_spec
+
+    return bool(getattr(args, "follow", False)) or is_live_spec(args.source or "")
+
+
+def live_kwargs(args) -> dict:
+    """open_source's keywords for a live source (--follow, --idle-seconds)."""
+    return {"follow": bool(getattr(args, "follow", False)),
+            "idle_s": getattr(args, "idle_seconds", None)}
 
 
 def _open_mavlink(args, profile):

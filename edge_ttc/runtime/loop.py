@@ -222,6 +222,9 @@ class Loop:
             except KeyboardInterrupt:
                 self._stop = True
                 self.end_reason = "interrupted"
+                stop_source = getattr(self.source, "stop", None)
+                if stop_source is not None:  # a live source waiting for data returns at once
+                    stop_source()
                 for t in threads:
                     t.join(5.0)
         self.wall_ns = time.perf_counter_ns() - t0

@@ -14,7 +14,7 @@ they arrived. Memory is bounded: files are decoded block by block into one reuse
   optionally replayed ``repeat`` times back to back with time continuing (each lap is shifted
   by the first lap's span rounded up to the readout period, so every lap sees the same window
   boundaries).
-- ``StreamSource``: RAW EVT 3.0 (or 2.0) bytes from a pipe, e.g. a live camera on stdin; an
+- ``StreamSource``: RAW EVT 3.0 (or 2.0, 2.1) bytes from a pipe, e.g. a live camera on stdin; an
   optional ``%`` header is read first. ``arrival_ns`` is when the current bytes arrived.
 - ``BackgroundSource``: adds uniform background events (random pixel and polarity,
   stratified uniform times) at a rate in Mev/s, optionally with a burst at another rate, to
@@ -35,10 +35,12 @@ from edge_ttc.errors import EdgeTTCError, EventFormatError
 from edge_ttc.events import EVENT_DTYPE, EventReader, StreamDecoder
 from edge_ttc.events.header import (
     MAX_HEADER_BYTES,
+    header_endianness,
     header_evt_version,
     header_geometry,
     parse_header,
 )
+from edge_ttc.events.reader import RAW_VERSIONS
 
 _EMPTY = np.zeros(0, EVENT_DTYPE)
 FAST_BLOCK_BYTES = 1 << 20
@@ -207,10 +209,11 @@ class StreamSource:
         self.width, self.height = int(geo[0]), int(geo[1])
         version = header_evt_version(head) if head is not None else None
         self.format = fmt or version or "evt3"
-        if self.format not in ("evt3", "evt2"):
+        if self.format not in RAW_VERSIONS:
             raise SourceError(f"{name}: stream encoding {self.format!r} is not supported "
-                              "(evt3, evt2 are)")
-        self.dec = StreamDecoder(self.format, self.width, self.height, name)
+                              f"({', '.join(RAW_VERSIONS)} are)")
+        self.dec = StreamDecoder(self.format, self.width, self.height, name,
+                                 endianness=_stream_endianness(head, self.format, name))
         self._blk, self._pos = _EMPTY, 0
         self._pending = body
         self.arrival_ns = time.perf_counter_ns()
@@ -292,6 +295,16 @@ class StreamSource:
 
     def close(self) -> None:
         pass
+
+
+def _stream_endianness(head, fmt: str, name: str) -> str:
+    """EVT 2.1's word order from the header (``little`` unless it says ``legacy``)."""
+    if head is None or fmt != "evt21":
+        return "little"
+    try:
+        return header_endianness(head, name)
+    except EventFormatError as exc:
+        raise SourceError(str(exc)) from None
 
 
 def _header_end(buf: bytes) -> int | None:
@@ -520,14 +533,24 @@ def warm_up() -> None:
 
 
 def open_source(spec: str, profile, *, geometry=None, repeat: int = 1, rate_mev_s: float = 0.0,
-                burst: Burst | None = None, paced: bool = False, seed: int = 0):
-    """A source from the command line's ``--source``: a file or folder, or ``-`` for stdin."""
+                burst: Burst | None = None, paced: bool = False, seed: int = 0,
+                follow: bool = False, idle_s: float | None = None):
+    """A source from the command line's ``--source``: a file or folder, or ``-`` for stdin;
+    with ``follow`` a RAW file still being written, or a DV stream (``runtime.live``)."""
     geo = geometry
     if isinstance(geo, str):
         from edge_ttc.events.header import parse_geometry_text
 
         geo = parse_geometry_text(geo)
-    if spec == "-":
+    live = follow or is_live_spec(spec)
+    if live and repeat != 1:
+        raise SourceError("--repeat needs a file source, not a live one")
+    if live:
+        from edge_ttc.runtime.live import DEFAULT_IDLE_S, open_live
+
+        src = open_live(spec, profile, geometry=geo, follow=follow,
+                        idle_s=DEFAULT_IDLE_S if idle_s is None else idle_s)
+    elif spec == "-":
         if repeat != 1:
             raise SourceError("--repeat needs a file source, not stdin")
         src = StreamSource(0, geo, default_geometry=(profile.sensor.width, profile.sensor.height))
@@ -541,3 +564,8 @@ def open_source(spec: str, profile, *, geometry=None, repeat: int = 1, rate_mev_
     if rate_mev_s > 0 or burst is not None:
         src = BackgroundSource(src, rate_mev_s, burst, seed=seed)
     return src
+
+
+def is_live_spec(spec: str) -> bool:
+    """A DV network stream or camera (``runtime.live``), not a file."""
+    return spec.startswith("tcp://") or spec == "inivation" or spec.startswith("inivation:")
