@@ -292,6 +292,25 @@ class MavlinkConfig:
 
 
 @dataclass(frozen=True)
+class DerivedConfig:
+    """``[derived]``: set by ``edge-ttc profile derive`` on a profile made for another camera.
+
+    ``from_profile`` names the profile the model was trained for; its model then runs on this
+    profile's sensor, downscale and crop offset (the crop's size and everything else in
+    ``[filterbank]`` must still be the model's). ``focal_scale`` is the input cell's angular
+    size relative to the trained one.
+    """
+
+    from_profile: str = ""
+    calibration: str = ""
+    focal_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not self.focal_scale > 0:
+            raise ConfigError(f"[derived] focal_scale must be > 0, got {self.focal_scale}")
+
+
+@dataclass(frozen=True)
 class LatencyConfig:
     """``[latency]``: the per-step budget and how the real-time loop uses the machine.
 
@@ -345,6 +364,7 @@ class Profile:
     serial: SerialConfig = SerialConfig()
     latency: LatencyConfig = LatencyConfig()
     mavlink: MavlinkConfig = MavlinkConfig()
+    derived: DerivedConfig = DerivedConfig()
     name: str = ""
     description: str = ""
     source: str | None = field(default=None, compare=False)
@@ -367,6 +387,8 @@ class Profile:
         # dicts, and those made before the section existed must still compare equal.
         if self.mavlink == MavlinkConfig():
             out.pop("mavlink")
+        if self.derived == DerivedConfig():
+            out.pop("derived")
         return out
 
 

@@ -31,8 +31,15 @@ MIN_STEPS = 1000
 
 def configure(parser: argparse.ArgumentParser) -> None:
     add_common(parser, source_required=False)
-    parser.add_argument("--out", metavar="DIR", help="report folder (required unless "
-                        "--reference)")
+    parser.add_argument("what", nargs="?", choices=("derive",),
+                        help="derive: write a profile for your camera from its calibration "
+                             "(--calibration FILE --object dart -o mycam.toml)")
+    parser.add_argument("-o", "--out", metavar="DIR", help="report folder (required unless "
+                        "--reference); with derive, the profile file to write")
+    parser.add_argument("--calibration", metavar="FILE", help="derive: the rig's "
+                        "calibration.json, or OpenCV camera matrix + distortion (JSON/YAML)")
+    parser.add_argument("--object", choices=("dart", "ball"),
+                        help="derive: the object (the bundled model and profile to start from)")
     parser.add_argument("--rate-mev-s", type=float, default=0.0, metavar="R",
                         help="add uniform background events at R million events/s")
     parser.add_argument("--burst", metavar="RATE,START_MS,DURATION_MS",
@@ -62,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
     pin_thread_env()
     from edge_ttc.errors import ConfigError
 
+    if args.what == "derive":
+        return derive(args)
     if args.only and not args.reference:
         raise ConfigError("--only goes with --reference")
     if args.reference:
@@ -71,6 +80,29 @@ def run(args: argparse.Namespace) -> int:
     report = profile_once(args, args.profile, args.source, args.rate_mev_s, args.repeat,
                           Path(args.out))
     print(_line(report, args.out))
+    return 0
+
+
+def derive(args: argparse.Namespace) -> int:
+    """`edge-ttc profile derive`: a profile for the camera in --calibration."""
+    from edge_ttc.derive import derive_geometry, derived_toml, load_calibration
+    from edge_ttc.errors import ConfigError
+    from edge_ttc.profiles import load_profile, profile_from_dict
+
+    if not args.calibration or not args.out:
+        raise ConfigError("profile derive needs --calibration FILE and -o PROFILE.toml")
+    base = load_profile(args.object or args.profile)
+    cam = load_calibration(args.calibration)
+    g = derive_geometry(base, cam, args.object or base.name)
+    out = Path(args.out)
+    text = derived_toml(Path(base.source), base, cam, g, out.stem)
+    import tomllib
+
+    profile_from_dict(tomllib.loads(text), where=str(out))  # what load_profile will check
+    out.write_text(text)
+    print(f"{out}: {cam.width}x{cam.height} f={cam.fx:.0f} px -> downscale {g.downscale}, crop "
+          f"{list(g.crop)}, {g.focal_scale:.3f}x the trained angular scale "
+          f"({g.fov_deg[0]:.1f}° x {g.fov_deg[1]:.1f}°), model of profile {base.name!r}")
     return 0
 
 

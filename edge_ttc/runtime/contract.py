@@ -98,6 +98,9 @@ def check_contract(contract: dict[str, Any], profile, source: str = "model") -> 
         raise ModelContractError(f"{source}: contract version {contract['contract_version']} "
                                  f"is not {CONTRACT_VERSION}")
     expect = profile_part(profile)
+    derived = getattr(profile, "derived", None)
+    if derived is not None and derived.from_profile:
+        expect = _derived_expectation(contract, expect, derived.from_profile)
     for key in CHECKED:
         diff = _first_difference(contract[key], expect[key], key)
         if diff:
@@ -108,6 +111,23 @@ def check_contract(contract: dict[str, Any], profile, source: str = "model") -> 
     if len(shape) != len(want) or shape[1:] != want[1:]:
         raise ModelContractError(f"{source}: input shape {shape} does not fit the profile's "
                                  f"{layout} tensor {want}")
+
+
+def _derived_expectation(contract: dict[str, Any], expect: dict[str, Any],
+                         from_profile: str) -> dict[str, Any]:
+    """What a profile derived for another camera (``edge-ttc profile derive``) must share with
+    the model: everything but the sensor, the downscale and the crop's offset, which put the
+    new camera's view at the trained angular scale."""
+    out = dict(expect, profile=from_profile)
+    have_fb, want_fb = contract.get("filterbank"), dict(expect["filterbank"])
+    if isinstance(contract.get("sensor"), dict):
+        out["sensor"] = contract["sensor"]
+    if isinstance(have_fb, dict) and isinstance(have_fb.get("crop"), list) \
+            and len(have_fb["crop"]) == 4:
+        want_fb["downscale"] = have_fb.get("downscale")
+        want_fb["crop"] = [*have_fb["crop"][:2], *list(want_fb["crop"])[2:]]
+    out["filterbank"] = want_fb
+    return out
 
 
 def parse_contract(text: str | None, source: str) -> dict[str, Any]:
