@@ -110,7 +110,7 @@ def test_cameras_outside_the_trained_range_are_refused_with_the_recipe(tmp_path,
 def test_unreadable_calibrations_name_the_file(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text('{"K": [[1, 0], [0, 1]], "image_width": 10, "image_height": 10}')
-    with pytest.raises(CalibrationFileError, match="bad.json: the camera matrix must be 3x3"):
+    with pytest.raises(CalibrationFileError, match=r"bad\.json: the camera matrix must be 3x3"):
         load_calibration(bad)
     with pytest.raises(CalibrationFileError, match="no such calibration file"):
         load_calibration(tmp_path / "none.json")
@@ -151,3 +151,33 @@ def test_derive_cli_refusal_is_one_line_exit_2(tmp_path):
     assert res.returncode == 2 and "Traceback" not in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1 and "retrain" in res.stderr
     assert not (tmp_path / "x.toml").exists()
+
+
+def test_the_filterbank_runs_on_a_derived_1280x720_profile(cameras, tmp_path):
+    """Events anywhere on the big sensor land in the 112x112 crop or are dropped."""
+    import numpy as np
+
+    from edge_ttc.derive import derive_geometry, derived_toml
+    from edge_ttc.events import make_events
+    from edge_ttc.filterbank import FilterBank
+
+    dart = load_profile("dart")
+    cam = load_calibration(cameras["evk4"])
+    out = tmp_path / "evk4.toml"
+    out.write_text(derived_toml(Path(dart.source), dart, cam, derive_geometry(dart, cam, "dart"),
+                                "evk4"))
+    prof = load_profile(out)
+    rng = np.random.default_rng(0)
+    n = 20000
+    ev = make_events(np.sort(rng.integers(0, 900, n)), rng.integers(0, 1280, n),
+                     rng.integers(0, 720, n), rng.integers(0, 2, n))
+    fb = FilterBank(prof, layout="chw")
+    fb.feed(ev)
+    x = np.zeros(fb.shape, np.uint8)
+    fb.readout_into(x)
+    x0, y0, w, h = prof.filterbank.crop
+    d = prof.filterbank.downscale
+    inside = ((ev["x"] // d >= x0) & (ev["x"] // d < x0 + w) & (ev["y"] // d >= y0)
+              & (ev["y"] // d < y0 + h))
+    assert x.shape[-2:] == (112, 112) and x.any()
+    assert fb.events_in_crop == int(inside.sum()) < n
