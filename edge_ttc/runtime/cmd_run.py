@@ -21,8 +21,9 @@ HELP = "run the real-time loop: events -> filterbank -> model -> smoother -> ser
 def add_common(parser: argparse.ArgumentParser, source_required: bool = True) -> None:
     """Arguments shared by run and profile."""
     parser.add_argument("--source", required=source_required, metavar="FILE|-",
-                        help="recording file or folder (any supported format), or - for an "
-                             "EVT 3.0 byte stream on stdin")
+                        help="recording file or folder (any supported format), - for a RAW "
+                             "byte stream on stdin, tcp://HOST:PORT for a DV network stream "
+                             "or inivation[:SERIAL] for an iniVation camera (the [live] extra)")
     parser.add_argument("--profile", default="dart", help="profile name or TOML file "
                         "(default: dart)")
     parser.add_argument("--model", help="ONNX model (default: the profile's [model] file)")
