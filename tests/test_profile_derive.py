@@ -181,3 +181,19 @@ def test_the_filterbank_runs_on_a_derived_1280x720_profile(cameras, tmp_path):
               & (ev["y"] // d < y0 + h))
     assert x.shape[-2:] == (112, 112) and x.any()
     assert fb.events_in_crop == int(inside.sum()) < n
+
+
+def test_eval_accepts_a_derived_profile_for_a_checkpoint_of_the_base(cameras, tmp_path):
+    """`edge-ttc eval --model dart.pt --profile mycam.toml`: the checkpoint's profile is the
+    base one; the derived geometry is accepted, any other difference is not."""
+    from edge_ttc.derive import derive_geometry, derived_toml
+    from edge_ttc.train.evaluate import EvalError, _check_profile
+
+    dart = load_profile("dart")
+    cam = load_calibration(cameras["davis346"])
+    out = tmp_path / "davis.toml"
+    out.write_text(derived_toml(Path(dart.source), dart, cam, derive_geometry(dart, cam, "dart"),
+                                "davis"))
+    _check_profile(dart, load_profile(out), out)
+    with pytest.raises(EvalError, match="filterbank"):
+        _check_profile(dart, load_profile(out, {"filterbank.step_us": 100}), out)

@@ -139,9 +139,12 @@ def test_run_follow_ends_on_sigint(dart_recording, model, tmp_path):
     path = tmp_path / "rec.raw"
     path.write_bytes((dart_recording / "events.raw").read_bytes())
     alerts = tmp_path / "a.jsonl"
+    # SIGINT's default back on: a parent started in the background (nohup, `&`) ignores it,
+    # and Python then never installs its ^C handler in the child.
     p = _cli("run", "--source", str(path), "--follow", "--idle-seconds", "600", "--model",
              str(model), "--alerts", str(alerts), "--report",
-             str(tmp_path / "rep" / "latency.json"), "--quiet", *LOSSLESS, *SETS)
+             str(tmp_path / "rep" / "latency.json"), "--quiet", *LOSSLESS, *SETS,
+             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 300
         while not (alerts.is_file() and alerts.read_text().count("\n") > 10):

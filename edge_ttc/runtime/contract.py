@@ -97,10 +97,7 @@ def check_contract(contract: dict[str, Any], profile, source: str = "model") -> 
     if contract["contract_version"] != CONTRACT_VERSION:
         raise ModelContractError(f"{source}: contract version {contract['contract_version']} "
                                  f"is not {CONTRACT_VERSION}")
-    expect = profile_part(profile)
-    derived = getattr(profile, "derived", None)
-    if derived is not None and derived.from_profile:
-        expect = _derived_expectation(contract, expect, derived.from_profile)
+    expect = expected_part(contract, profile)
     for key in CHECKED:
         diff = _first_difference(contract[key], expect[key], key)
         if diff:
@@ -111,6 +108,17 @@ def check_contract(contract: dict[str, Any], profile, source: str = "model") -> 
     if len(shape) != len(want) or shape[1:] != want[1:]:
         raise ModelContractError(f"{source}: input shape {shape} does not fit the profile's "
                                  f"{layout} tensor {want}")
+
+
+def expected_part(model_part: dict[str, Any], profile) -> dict[str, Any]:
+    """What ``profile`` requires of a model whose contract (or ``profile_part``) is
+    ``model_part``: its own part, or for a derived profile the part with the camera geometry
+    taken from the model's side."""
+    expect = profile_part(profile)
+    derived = getattr(profile, "derived", None)
+    if derived is not None and derived.from_profile:
+        expect = _derived_expectation(model_part, expect, derived.from_profile)
+    return expect
 
 
 def _derived_expectation(contract: dict[str, Any], expect: dict[str, Any],

@@ -172,9 +172,10 @@ def _open_model(model, profile_arg, batch: int, ensemble: str | None):
 
 
 def _check_profile(model_profile, profile, path: Path) -> None:
-    from edge_ttc.runtime.contract import profile_part
+    from edge_ttc.runtime.contract import expected_part, profile_part
 
-    a, b = profile_part(model_profile), profile_part(profile)
+    a = profile_part(model_profile)
+    b = expected_part(a, profile)  # a profile derived for another camera: its geometry aside
     for key in a:
         if a[key] != b[key]:
             raise EvalError(f"{path}: trained for profile {model_profile.name!r}, whose "
