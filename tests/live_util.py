@@ -4,9 +4,10 @@ Run as a script, this module is a DV network server streaming a recording to one
 
     python tests/live_util.py PORT events.raw STOP_AFTER_EVENTS
 
-It exits through os._exit once its packets are sent (dv-processing's NetworkWriter destructor
-waits on the interpreter lock while a client is connected, so it is never run), which closes
-the socket like a camera server going away.
+With STOP_AFTER_EVENTS > 0 it sends that many events and goes away with the client still
+connected (a camera server stopped mid-stream); with 0 it sends them all and waits for the
+client to hang up. It exits through os._exit (dv-processing's NetworkWriter destructor waits on
+the interpreter lock while a client is connected, so it is never run).
 """
 
 from __future__ import annotations
@@ -73,8 +74,11 @@ def serve(port: int, raw: Path, stop_after: int) -> None:
         writer.writeEvents(store)
     while writer.getQueuedPacketCount() > 0:
         time.sleep(0.01)
-    time.sleep(0.5)  # the last packet leaves the socket buffer
-    print("sent", len(ev), flush=True)
+    if stop_after > 0:  # go away mid-stream, the client still connected
+        time.sleep(1.0)
+        os._exit(0)
+    while writer.getClientCount() > 0 and time.monotonic() < deadline:
+        time.sleep(0.05)  # the whole stream: until the client has it and hangs up
     os._exit(0)
 
 

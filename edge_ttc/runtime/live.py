@@ -173,15 +173,17 @@ class DvSource:
         quiet_since = time.monotonic()
         while not self._stopping:
             try:
-                if not self.reader.isRunning():
-                    self.counters["end"] = "stream closed"
-                    return None
                 batch = self.reader.getNextEventBatch()
+                # what arrived before the stream closed is still delivered
+                running = batch is not None or self.reader.isRunning()
             except Exception as exc:  # a socket closed under the reader
                 self.counters["end"] = f"stream error: {exc}"
                 return None
             if batch is not None and batch.size():
                 return batch
+            if not running:
+                self.counters["end"] = "stream closed"
+                return None
             if time.monotonic() - quiet_since >= self.idle_s:
                 self.counters["end"] = f"no events for {self.idle_s:g} s"
                 return None
