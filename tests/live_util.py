@@ -4,9 +4,10 @@ Run as a script, this module is a DV network server streaming a recording to one
 
     python tests/live_util.py PORT events.raw STOP_AFTER_EVENTS
 
-With STOP_AFTER_EVENTS > 0 it sends that many events and goes away with the client still
-connected (a camera server stopped mid-stream); with 0 it sends them all and waits for the
-client to hang up. It exits through os._exit (dv-processing's NetworkWriter destructor waits on
+With STOP_AFTER_EVENTS > 0 it sends that many events and waits to be killed (a camera server
+that goes away mid-stream, the client still connected; dv-processing's reader drops what it
+had not handed out yet when that happens); with 0 it sends them all and waits for the client
+to hang up. It exits through os._exit (dv-processing's NetworkWriter destructor waits on
 the interpreter lock while a client is connected, so it is never run).
 """
 
@@ -74,9 +75,8 @@ def serve(port: int, raw: Path, stop_after: int) -> None:
         writer.writeEvents(store)
     while writer.getQueuedPacketCount() > 0:
         time.sleep(0.01)
-    if stop_after > 0:  # go away mid-stream, the client still connected
-        time.sleep(1.0)
-        os._exit(0)
+    if stop_after > 0:  # the test kills this process mid-stream, the client connected
+        time.sleep(3600)
     while writer.getClientCount() > 0 and time.monotonic() < deadline:
         time.sleep(0.05)  # the whole stream: until the client has it and hangs up
     os._exit(0)

@@ -218,23 +218,32 @@ def test_dv_network_stream_to_a_listener_equals_the_file_replay(dv, dart_recordi
 
 
 def test_dv_stream_closed_mid_run_ends_cleanly(dv, dart_recording, model, tmp_path):
+    """The server goes away (killed) while the run waits for more: the run ends at once, as
+    at the end of a file, not after the 600 s idle rule."""
     port = free_port()
     n_all = len(read_events(dart_recording / "events.raw"))
     server = _serve(port, dart_recording / "events.raw", stop_after=n_all // 2)
+    alerts = tmp_path / "a.jsonl"
+    p = None
     try:
         _wait_listening(server)
         p = _cli("run", "--source", f"tcp://127.0.0.1:{port}", "--model", str(model),
-                 "--report", str(tmp_path / "rep" / "latency.json"), "--idle-seconds", "600",
-                 "--quiet", *LOSSLESS, *SETS)
-        _, err = p.communicate(timeout=600)  # the server going away ends it, not the 600 s
+                 "--alerts", str(alerts), "--idle-seconds", "600", "--quiet", *LOSSLESS,
+                 *SETS)
+        deadline = time.monotonic() + 300
+        while not (alerts.is_file() and alerts.read_text().strip()):
+            assert p.poll() is None and time.monotonic() < deadline, p.stderr.read()
+            time.sleep(0.1)
+        server.kill()
+        _, err = p.communicate(timeout=300)
     finally:
-        if server.poll() is None:
-            server.kill()
-            server.wait()
+        for proc in (server, p):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
     assert p.returncode == 0, err
-    rep = json.loads((tmp_path / "rep" / "latency.json").read_text())
-    assert rep["end"] == "end of source" and rep["counters"]["source"]["end"] == "stream closed"
-    assert 0 < rep["counters"]["source_events"] <= n_all // 2
+    assert "(live, end of source)" in err
+    assert read_jsonl(alerts)  # what came before the server went away
 
 
 def test_nothing_listening_and_no_camera_are_one_line_errors(dv, model):
