@@ -17,7 +17,7 @@ import tempfile
 from pathlib import Path
 
 from edge_ttc.hashing import file_sha256
-from edge_ttc.runtime.cmd_run import add_common, loop_options
+from edge_ttc.runtime.cmd_run import add_common, live_kwargs, loop_options
 
 HELP = "benchmark the real-time loop on a recording: per-stage and end-to-end latency reports"
 
@@ -31,8 +31,15 @@ MIN_STEPS = 1000
 
 def configure(parser: argparse.ArgumentParser) -> None:
     add_common(parser, source_required=False)
-    parser.add_argument("--out", metavar="DIR", help="report folder (required unless "
-                        "--reference)")
+    parser.add_argument("what", nargs="?", choices=("derive",),
+                        help="derive: write a profile for your camera from its calibration "
+                             "(--calibration FILE --object dart -o mycam.toml)")
+    parser.add_argument("-o", "--out", metavar="DIR", help="report folder (required unless "
+                        "--reference); with derive, the profile file to write")
+    parser.add_argument("--calibration", metavar="FILE", help="derive: the rig's "
+                        "calibration.json, or OpenCV camera matrix + distortion (JSON/YAML)")
+    parser.add_argument("--object", choices=("dart", "ball"),
+                        help="derive: the object (the bundled model and profile to start from)")
     parser.add_argument("--rate-mev-s", type=float, default=0.0, metavar="R",
                         help="add uniform background events at R million events/s")
     parser.add_argument("--burst", metavar="RATE,START_MS,DURATION_MS",
@@ -62,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
     pin_thread_env()
     from edge_ttc.errors import ConfigError
 
+    if args.what == "derive":
+        return derive(args)
     if args.only and not args.reference:
         raise ConfigError("--only goes with --reference")
     if args.reference:
@@ -71,6 +80,29 @@ def run(args: argparse.Namespace) -> int:
     report = profile_once(args, args.profile, args.source, args.rate_mev_s, args.repeat,
                           Path(args.out))
     print(_line(report, args.out))
+    return 0
+
+
+def derive(args: argparse.Namespace) -> int:
+    """`edge-ttc profile derive`: a profile for the camera in --calibration."""
+    from edge_ttc.derive import derive_geometry, derived_toml, load_calibration
+    from edge_ttc.errors import ConfigError
+    from edge_ttc.profiles import load_profile, profile_from_dict
+
+    if not args.calibration or not args.out:
+        raise ConfigError("profile derive needs --calibration FILE and -o PROFILE.toml")
+    base = load_profile(args.object or args.profile)
+    cam = load_calibration(args.calibration)
+    g = derive_geometry(base, cam, args.object or base.name)
+    out = Path(args.out)
+    text = derived_toml(Path(base.source), base, cam, g, out.stem)
+    import tomllib
+
+    profile_from_dict(tomllib.loads(text), where=str(out))  # what load_profile will check
+    out.write_text(text)
+    print(f"{out}: {cam.width}x{cam.height} f={cam.fx:.0f} px -> downscale {g.downscale}, crop "
+          f"{list(g.crop)}, {g.focal_scale:.3f}x the trained angular scale "
+          f"({g.fov_deg[0]:.1f}° x {g.fov_deg[1]:.1f}°), model of profile {base.name!r}")
     return 0
 
 
@@ -91,7 +123,7 @@ def profile_once(args, profile_spec: str, source_spec: str, rate: float, repeat:
     burst = Burst.parse(args.burst) if args.burst else None
     source = open_source(source_spec, profile, geometry=args.geometry, repeat=repeat,
                          rate_mev_s=rate, burst=burst, paced=opts.mode == "paced",
-                         seed=args.seed)
+                         seed=args.seed, **live_kwargs(args))
     out.mkdir(parents=True, exist_ok=True)
     receiver = link = None
     if args.serial == "pty":

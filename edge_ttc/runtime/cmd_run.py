@@ -21,8 +21,9 @@ HELP = "run the real-time loop: events -> filterbank -> model -> smoother -> ser
 def add_common(parser: argparse.ArgumentParser, source_required: bool = True) -> None:
     """Arguments shared by run and profile."""
     parser.add_argument("--source", required=source_required, metavar="FILE|-",
-                        help="recording file or folder (any supported format), or - for an "
-                             "EVT 3.0 byte stream on stdin")
+                        help="recording file or folder (any supported format), - for a RAW "
+                             "byte stream on stdin, tcp://HOST:PORT for a DV network stream "
+                             "or inivation[:SERIAL] for an iniVation camera (the [live] extra)")
     parser.add_argument("--profile", default="dart", help="profile name or TOML file "
                         "(default: dart)")
     parser.add_argument("--model", help="ONNX model (default: the profile's [model] file)")
@@ -45,6 +46,13 @@ def add_common(parser: argparse.ArgumentParser, source_required: bool = True) ->
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="SECTION.KEY=VALUE", help="override a profile value "
                         "(repeatable), e.g. alerts.tau_on_s=0.04")
+    parser.add_argument("--follow", action="store_true",
+                        help="the --source RAW file is still being written: read it as it "
+                             "grows (a live source) until --idle-seconds pass without new "
+                             "bytes, or ^C")
+    parser.add_argument("--idle-seconds", type=float, metavar="S",
+                        help="a live source (--follow, tcp://, inivation) ends after S "
+                             "seconds without new data (default 5)")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -58,6 +66,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--predictions", metavar="OUT.npz",
                         help="save every processed readout's network outputs and posteriors")
     parser.add_argument("--quiet", action="store_true", help="do not print alerts on stdout")
+    parser.add_argument("--mavlink", metavar="URL", help="also send each alert as a MAVLink 2 "
+                        "COLLISION, with a 1 Hz HEARTBEAT: udpout:HOST:PORT or DEVICE[,BAUD] "
+                        "(needs the [mavlink] extra)")
 
 
 def parse_affinity(text: str | None) -> tuple[int, ...] | None:
@@ -77,7 +88,8 @@ def parse_affinity(text: str | None) -> tuple[int, ...] | None:
 def loop_options(args, record_predictions: bool = False):
     from edge_ttc.runtime.loop import LoopOptions
 
-    mode = "live" if args.source == "-" else ("paced" if args.realtime else "fast")
+    mode = "live" if args.source == "-" or _live(args) else \
+        ("paced" if args.realtime else "fast")
     return LoopOptions(mode=mode, workers=args.workers, early_readout_us=args.early_readout_us,
                        speed=args.speed, max_seconds=args.max_seconds,
                        record_predictions=record_predictions,
@@ -98,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
     opts = loop_options(args, record_predictions=bool(args.predictions))
     runner, model_path = S.open_model(profile, args.model)
     source = open_source(args.source, profile, geometry=args.geometry,
-                         paced=opts.mode == "paced")
+                         paced=opts.mode == "paced", **live_kwargs(args))
     port = args.serial if args.serial is not None else profile.serial.port
     port = "" if port in ("none", "-") else port
     link = S.open_link(profile, port, args.baud, model_id(runner.contract, runner.path)) \
@@ -109,11 +121,13 @@ def run(args: argparse.Namespace) -> int:
         streams.append(alerts_fh)
     if not link and not args.quiet:
         streams.append(sys.stdout)
+    mav = _open_mavlink(args, profile)
     m = machine()
     ticks = cpu_times()
     old_term = signal.signal(signal.SIGTERM, _interrupt)  # a service stop ends like ^C
     try:
-        result, _ = S.Session(profile, runner, model_path, source, link, opts).run(streams)
+        result, _ = S.Session(profile, runner, model_path, source, _out_link(link, mav),
+                              opts).run(streams)
     finally:
         m["cpu_steal_pct"] = steal_pct(ticks, cpu_times())
         signal.signal(signal.SIGTERM, old_term)
@@ -122,10 +136,15 @@ def run(args: argparse.Namespace) -> int:
             link.close()
         if alerts_fh:
             alerts_fh.close()
+        if mav is not None:
+            mav.flush(1.0)
+            mav.close()
     report = build_report(result, profile=profile.name, model=str(model_path),
                           source=source.describe(), machine=m,
                           command="edge-ttc " + " ".join(sys.argv[1:]),
                           serial=S.link_report(link))
+    if mav is not None:
+        report["mavlink"] = mav.stats()
     if args.report:
         write_reports(Path(args.report).parent, report, result.rows,
                       title=f"{profile.name}: {args.source}")
@@ -137,6 +156,35 @@ def run(args: argparse.Namespace) -> int:
         np.savez(args.predictions, **result.predictions)
     print(summary_line(report), file=sys.stderr)
     return 0
+
+
+def _live(args) -> bool:
+    from edge_ttc.runtime.sources import is_live_spec
+
+    return bool(getattr(args, "follow", False)) or is_live_spec(args.source or "")
+
+
+def live_kwargs(args) -> dict:
+    """open_source's keywords for a live source (--follow, --idle-seconds)."""
+    return {"follow": bool(getattr(args, "follow", False)),
+            "idle_s": getattr(args, "idle_seconds", None)}
+
+
+def _open_mavlink(args, profile):
+    """The MAVLink link of --mavlink (pymavlink is imported only then), or None."""
+    if not getattr(args, "mavlink", None):
+        return None
+    from edge_ttc.runtime.mavlink import open_mavlink
+
+    return open_mavlink(args.mavlink, profile.mavlink)
+
+
+def _out_link(link, mav):
+    if mav is None:
+        return link
+    from edge_ttc.runtime.mavlink import with_mavlink
+
+    return with_mavlink(link, mav)
 
 
 def _interrupt(signum, frame) -> None:
