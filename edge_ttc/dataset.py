@@ -34,12 +34,10 @@ rebuilt shard is byte-identical. ``open_dataset(DATA)`` reads it all without tor
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import os
 import time
-import typing
 import zipfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -48,9 +46,11 @@ from typing import Any
 
 import numpy as np
 
+from edge_ttc import atomic, overrides
 from edge_ttc.bins import N_R_BINS, N_THETA_BINS
 from edge_ttc.errors import ConfigError, EdgeTTCError
-from edge_ttc.profiles import Profile, load_profile, parse_override, profile_from_dict
+from edge_ttc.hashing import file_sha256
+from edge_ttc.profiles import Profile, load_profile, profile_from_dict
 
 FORMAT = "edge-ttc dataset 1"
 SPLITS = ("train", "test")
@@ -121,22 +121,9 @@ class DatasetConfig:
         return dataclasses.asdict(self)
 
     def with_overrides(self, items: Sequence[str]) -> DatasetConfig:
-        """``["readout_stride=2", ...]`` applied with type checks; unknown keys are errors."""
-        hints = typing.get_type_hints(DatasetConfig)
-        changes: dict[str, Any] = {}
-        for item in items:
-            key, value = parse_override(item)
-            if key not in hints:
-                raise ConfigError(f"unknown dataset key {key!r}; known: {sorted(hints)}")
-            kind = hints[key]
-            ok = (isinstance(value, bool) if kind is bool else
-                  isinstance(value, int) and not isinstance(value, bool) if kind is int else
-                  isinstance(value, int | float) and not isinstance(value, bool))
-            if not ok:
-                what = {bool: "true or false", int: "an integer", float: "a number"}[kind]
-                raise ConfigError(f"--set {key}: {value!r} is not {what}")
-            changes[key] = float(value) if kind is float else value
-        return dataclasses.replace(self, **changes)
+        """``["dataset.readout_stride=2", ...]`` applied and checked (``edge_ttc.overrides``;
+        the flat ``readout_stride=2`` is read the same)."""
+        return overrides.apply(self, items, "dataset")
 
 
 # -- planning ----------------------------------------------------------------------------------
@@ -194,7 +181,7 @@ def make_plan(recordings: str | os.PathLike, profile: Profile, cfg: DatasetConfi
         except LabelError as exc:
             raise DatasetError(str(exc)) from None
         truths[r.name], times[r.name] = truth, t
-        digests[r.name] = hashlib.sha256((r / "recording.json").read_bytes()).hexdigest()
+        digests[r.name] = file_sha256(r / "recording.json")
     empty = sorted(n for n, t in times.items() if t.size == 0)
     usable = [n for n in truths if times[n].size]
     splits = split_recordings(usable, cfg.seed, cfg.test_fraction)
@@ -427,29 +414,23 @@ def tensors_at(events: np.ndarray, profile: Profile, times: np.ndarray,
 def write_npz(path: Path, arrays: dict[str, np.ndarray], level: int = 6) -> tuple[str, int]:
     """An ``np.load``-able .npz with deflated members of a fixed date (so equal arrays give
     equal bytes), written atomically; returns (sha256, size in bytes)."""
-    tmp = path.with_name(path.name + ".tmp")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED,
-                         compresslevel=level) as zf:
-        for name, a in arrays.items():
-            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED
-            # A member opened from a ZipInfo takes its own level, not the archive's; the
-            # attribute is private (3.13 adds compress_level and keeps this one as an alias).
-            info._compresslevel = level
-            with zf.open(info, "w", force_zip64=True) as f:
-                np.lib.format.write_array(f, np.ascontiguousarray(a), allow_pickle=False)
-    digest = hashlib.sha256()
-    with open(tmp, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    os.replace(tmp, path)
-    return digest.hexdigest(), path.stat().st_size
+    with atomic.replacing(path) as tmp:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED,
+                             compresslevel=level) as zf:
+            for name, a in arrays.items():
+                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+                info.compress_type = zipfile.ZIP_DEFLATED
+                # A member opened from a ZipInfo takes its own level, not the archive's; the
+                # attribute is private (3.13 adds compress_level and keeps this one as an alias).
+                info._compresslevel = level
+                with zf.open(info, "w", force_zip64=True) as f:
+                    np.lib.format.write_array(f, np.ascontiguousarray(a), allow_pickle=False)
+        digest = file_sha256(tmp)
+    return digest, path.stat().st_size
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    atomic.write_bytes(path, data)
 
 
 # -- the summary ---------------------------------------------------------------------------------

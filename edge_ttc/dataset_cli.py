@@ -29,9 +29,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="worker processes, one shard each at a time (default 1); the "
                              "result does not depend on it")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        metavar="KEY=VALUE",
-                        help="dataset knob, e.g. readout_stride=2, shard_examples=64, "
-                             "noise_hz=1.0 (repeatable; `--set help=1` lists them)")
+                        metavar="SECTION.KEY=VALUE",
+                        help="dataset knob, e.g. dataset.readout_stride=2 or "
+                             "dataset.noise_hz=1.0 (repeatable; the section may be left out; "
+                             "`--set help` lists them)")
 
 
 class Bar:
@@ -69,10 +70,10 @@ def cell_table(cells, title: str) -> str:
 
 def run(args) -> int:
     from edge_ttc.dataset import DatasetConfig, build_dataset
+    from edge_ttc.overrides import help_lines, wants_help
 
-    if any(o.strip().startswith("help") for o in args.overrides):
-        for k, v in DatasetConfig().to_dict().items():
-            print(f"{k}={v}")
+    if wants_help(args.overrides):
+        print("\n".join(help_lines(DatasetConfig(), "dataset")))
         return 0
     if args.workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")

@@ -22,15 +22,15 @@ import os
 import sys
 import tomllib
 import typing
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from edge_ttc import overrides
 from edge_ttc.bins import DECISIONS
-from edge_ttc.errors import ConfigError
+from edge_ttc.errors import ConfigError, EdgeTTCError
 from edge_ttc.typed import build, plain
-from edge_ttc.typed import parse_override as parse_override  # the `--set` syntax of profiles
 
 REPRESENTATIONS = ("exp", "bins477")
 TAU_FILTERS = ("none", "kalman")
@@ -337,6 +337,7 @@ class Profile:
 # Keys of Profile that are plain values, not sections; and those no file may set.
 _TOP_LEVEL = ("name", "description")
 _INTERNAL = ("source",)
+ROOT = "profile"  # the --set section of the top-level keys (profile.name)
 
 
 def profile_dirs() -> list[Path]:
@@ -376,6 +377,52 @@ def load_profile(
     data = _apply_overrides(data, overrides or {}, where)
     built = build(Profile, data, where, internal=_INTERNAL)
     return dataclasses.replace(built, source=source) if source else built
+
+
+def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
+    """``--set`` items (``filterbank.readout_period_us=3000``, ``profile.name=x``) as the typed
+    ``overrides`` of :func:`load_profile`, read as every command reads them (edge_ttc.overrides)."""
+    return overrides.parse(items, Profile, ROOT, internal=_INTERNAL)
+
+
+class ModelFileError(EdgeTTCError):
+    """The profile's model file (or --model) does not exist."""
+
+
+def model_file(profile: Profile | None, override: str | os.PathLike | None = None) -> Path:
+    """The model file a run uses: ``override`` (--model) when given, else the profile's
+    ``[model] file``, relative to the folder of the profile file first (so
+    ``profiles/dart.toml`` finds ``profiles/models/dart.onnx`` in a source tree and in an
+    installed ``share/edge-ttc/profiles``), then to each folder of the profile search path.
+    A missing file is a ``ModelFileError`` that names what was looked for."""
+    if override:
+        p = Path(override)
+        if not p.is_file():
+            raise ModelFileError(f"model file not found: {p}")
+        return p
+    if profile is None:
+        raise ModelFileError("no model: pass --model MODEL.onnx, or a profile whose [model] "
+                             "file names one")
+    name = profile.model.file
+    if not name:
+        raise ModelFileError(f"profile {profile.name!r} names no model ([model] file); "
+                             "pass --model MODEL.onnx")
+    rel = Path(name)
+    if rel.is_absolute():
+        candidates = [rel]
+    else:
+        bases = [Path(profile.source).parent] if profile.source else []
+        bases += [d for d in profile_dirs() if d not in bases]
+        candidates = [b / rel for b in bases]
+    for c in candidates:
+        if c.is_file():
+            return c
+    raise ModelFileError(
+        f"profile {profile.name!r} names model {name!r}, but no such file exists (looked for "
+        f"{', '.join(str(c) for c in candidates)}). The bundled {profile.name} model is not "
+        "there yet: train and export one (`edge-ttc export ckpt.pt -o MODEL.onnx`) and pass "
+        "--model MODEL.onnx, or put it at the first path above"
+    )
 
 
 def profile_from_dict(data: Mapping[str, Any], where: str = "profile") -> Profile:

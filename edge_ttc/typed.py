@@ -8,7 +8,6 @@ both built with :func:`build`, so a wrong type or an unknown key reads the same 
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 import types
 import typing
 from collections.abc import Mapping
@@ -16,7 +15,7 @@ from typing import Any
 
 from edge_ttc.errors import ConfigError
 
-__all__ = ["build", "parse_override", "plain"]
+__all__ = ["build", "plain"]
 
 
 def build(cls: type, table: Any, where: str, section: str | None = None,
@@ -90,16 +89,3 @@ def plain(value: Any) -> Any:
     if isinstance(value, tuple):
         return [plain(v) for v in value]
     return value
-
-
-def parse_override(text: str) -> tuple[str, Any]:
-    """``"filterbank.readout_period_us=3000"`` -> (key, 3000). Values are TOML; bare words are
-    strings, so ``representation=bins477`` needs no quotes."""
-    key, sep, raw = text.partition("=")
-    if not sep or not key.strip():
-        raise ConfigError(f"override {text!r} is not KEY=VALUE")
-    try:
-        value = tomllib.loads(f"v = {raw.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw.strip()
-    return key.strip(), value

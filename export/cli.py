@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 
 import numpy as np
 
+from edge_ttc import atomic
 from edge_ttc.errors import ConfigError
 from edge_ttc.train.config import ENSEMBLES
 
@@ -101,17 +101,13 @@ def export(args: argparse.Namespace) -> dict:
     x = parity_inputs(profile, args.check)
     report: dict = {"checkpoint": args.checkpoint, "profile": profile.name}
     for path, batch in ((out, 1), (batch_out, "N")):
-        tmp = path.with_name(path.name + ".part")
         model = build_onnx(net, profile, args.layout, batch, args.opset, meta)
-        onnx.save(model, tmp)
-        try:
+        with atomic.replacing(path) as tmp:
+            onnx.save(model, tmp)
             runner = ModelRunner(tmp, profile, threads=args.threads)
             parity = check_parity(net, runner, x)
             if not parity.ok():
                 raise ParityError(f"{path}: onnxruntime disagrees with torch: {parity.to_dict()}")
-            os.replace(tmp, path)
-        finally:
-            tmp.unlink(missing_ok=True)
         report[str(path)] = {"batch": batch, "bytes": path.stat().st_size,
                              "parity": parity.to_dict()}
     if args.int8:
@@ -142,8 +138,7 @@ def export_int8(args, profile, fp32_path: Path, x: np.ndarray) -> dict:
     from export.quantize import latency_ms, quantize_model
 
     dst = fp32_path.with_name(fp32_path.stem + ".int8.onnx")
-    tmp = dst.with_name(fp32_path.stem + ".int8.part.onnx")  # evaluators go by the suffix
-    try:
+    with atomic.replacing(dst, keep_suffix=True) as tmp:  # evaluators go by the suffix
         quantize_model(fp32_path, tmp, _calibration_tensors(args, profile, x), args.layout)
         fp32 = ModelRunner(fp32_path, profile, threads=args.threads)
         int8 = ModelRunner(tmp, profile, threads=args.threads)
@@ -159,10 +154,7 @@ def export_int8(args, profile, fp32_path: Path, x: np.ndarray) -> dict:
                 raise EdgeTTCError(f"int8 model not written: {refusal} (--force writes it anyway)")
         else:
             result["accuracy"] = "not measured: give --check RECORDINGS"
-        os.replace(tmp, dst)
-        return result
-    finally:
-        tmp.unlink(missing_ok=True)
+    return result
 
 
 def int8_refusal(accuracy: dict, max_deg: float, max_mm: float, max_pct: float) -> str | None:

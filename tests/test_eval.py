@@ -106,7 +106,7 @@ def test_smoother_overrides_and_the_fit_on_development_recordings():
     cfg = E.with_smoother_overrides(profile.smoother, ["forgetting=0.3",
                                                       "smoother.likelihood_power=0.5"])
     assert (cfg.forgetting, cfg.likelihood_power) == (0.3, 0.5)
-    with pytest.raises(ConfigError, match="unknown smoother key"):
+    with pytest.raises(ConfigError, match="--set forget: unknown key"):
         E.with_smoother_overrides(profile.smoother, ["forget=1"])
     # a network that flickers to the neighbouring θ bin on every third readout: smoothing
     # with memory fixes what no memory cannot

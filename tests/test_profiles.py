@@ -15,7 +15,7 @@ from edge_ttc.profiles import (
     Profile,
     available_profiles,
     load_profile,
-    parse_override,
+    parse_overrides,
     profile_from_dict,
 )
 
@@ -136,14 +136,18 @@ def test_overrides_are_typed_like_the_file():
         load_profile(load_profile("dart"), {"filterbank.downscale": 0})
 
 
-def test_parse_override():
-    assert parse_override("filterbank.readout_period_us=3000") == (
-        "filterbank.readout_period_us", 3000)
-    assert parse_override("filterbank.representation=bins477") == (
-        "filterbank.representation", "bins477")
-    assert parse_override("filterbank.scale=[16, 16.5]") == ("filterbank.scale", [16, 16.5])
+def test_parse_overrides():
+    assert parse_overrides(["filterbank.readout_period_us=3000",
+                            "filterbank.representation=bins477",
+                            "filterbank.scale=[16, 16.5]", "name=mine"]) == {
+        "filterbank.readout_period_us": 3000, "filterbank.representation": "bins477",
+        "filterbank.scale": (16.0, 16.5), "name": "mine"}
     with pytest.raises(ConfigError, match="KEY=VALUE"):
-        parse_override("filterbank.scale")
+        parse_overrides(["filterbank.scale"])
+    with pytest.raises(ConfigError, match=r"name the section: filterbank\.readout_period_us"):
+        parse_overrides(["readout_period_us=3000"])
+    with pytest.raises(ConfigError, match=r"profile\.source: unknown key"):
+        parse_overrides(["profile.source=x"])  # filled in by the loader
 
 
 def test_dict_round_trip_is_json():

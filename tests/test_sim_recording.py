@@ -83,16 +83,18 @@ def test_events_raw_decodes_identically_with_our_reader_and_faery(folder):
 
 
 def test_overrides_are_typed_and_unknown_keys_refused():
-    cfg = apply_overrides(SimConfig(), ["dvs.threshold_on=0.3", "dvs.random_initial_ref=no",
+    cfg = apply_overrides(SimConfig(), ["dvs.threshold_on=0.3", "dvs.random_initial_ref=false",
                                         "camera.width=320"])
     assert cfg.dvs.threshold_on == 0.3 and cfg.dvs.random_initial_ref is False
     assert cfg.camera.width == 320
-    with pytest.raises(ConfigError, match=r"unknown simulator key 'dvs\.treshold_on'"):
+    with pytest.raises(ConfigError, match=r"dvs\.treshold_on: unknown key \(did you mean dvs\.thr"):
         apply_overrides(SimConfig(), ["dvs.treshold_on=0.3"])
-    with pytest.raises(ConfigError, match="cannot read 'abc' as float"):
+    with pytest.raises(ConfigError, match="threshold_on=abc: expected a finite number"):
         apply_overrides(SimConfig(), ["dvs.threshold_on=abc"])
     with pytest.raises(ConfigError, match="KEY=VALUE"):
         apply_overrides(SimConfig(), ["dvs.threshold_on"])
+    with pytest.raises(ConfigError, match="expected true or false"):  # never read as False
+        apply_overrides(SimConfig(), ["dvs.random_initial_ref=no"])
     with pytest.raises(ConfigError, match="must be > 0"):
         apply_overrides(SimConfig(), ["dvs.threshold_on=-1"])
     assert "scene.z_near_m" in known_keys() and "dart.speed_max_mps" in known_keys()
@@ -117,8 +119,8 @@ def test_simulate_command_writes_a_set(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("bad, message", [
-    (["--set", "dvs.bogus=1"], "unknown simulator key 'dvs.bogus'"),
-    (["--set", "camera.width=wide"], "cannot read 'wide' as int"),
+    (["--set", "dvs.bogus=1"], "--set dvs.bogus: unknown key"),
+    (["--set", "camera.width=wide"], "--set camera.width=wide: expected an integer"),
     (["--count", "0"], "--count must be >= 1"),
 ])
 def test_simulate_command_refuses_bad_options_in_one_line(tmp_path, capsys, bad, message):
@@ -185,5 +187,5 @@ def test_set_help_lists_every_key_with_its_default(tmp_path, capsys):
                  "--out", str(tmp_path), "--set", "help"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert [ln.split("=")[0] for ln in lines] == known_keys()
-    assert "dvs.threshold_on=0.25" in lines and "object=dart" in lines
+    assert "dvs.threshold_on=0.25" in lines and "sim.object=dart" in lines
     assert not any(tmp_path.iterdir())  # nothing simulated

@@ -44,7 +44,8 @@ def test_presets_and_typed_overrides():
     assert cfg.lr == 3e-4 and cfg.model.widths == (8, 8, 8, 8, 8) and cfg.select == "loss"
     assert C.TrainConfig.from_dict(cfg.to_dict()) == cfg
     for bad, match in (("lrr=1", "unknown key"), ("epochs=1.5", "integer"),
-                       ("model.widths=[1,2]", "5 values"), ("select=best", "select"),
+                       ("model.widths=[1,2]", "5 comma-separated values"),
+                       ("select=best", "select"),
                        ("batch_size=0", "batch_size"), ("model.depth=3", "unknown key")):
         with pytest.raises(ConfigError, match=match):
             C.apply_overrides(C.preset("dart"), [bad])

@@ -17,7 +17,7 @@ from pathlib import Path
 import numba as nb
 import numpy as np
 
-from edge_ttc import __version__
+from edge_ttc import __version__, atomic
 from edge_ttc.errors import EventFormatError
 from edge_ttc.events.dtype import EVENT_DTYPE, TRIGGER_DTYPE
 
@@ -271,22 +271,17 @@ def write_events(
     triggers = np.empty(0, TRIGGER_DTYPE) if triggers is None else triggers
     _validate(events, triggers, width, height, format)
     path = Path(path)
-    tmp = path.with_name(path.name + ".part")
     encode = {"evt3": _encode_evt3, "evt2": _encode_evt2, "evt21": _encode_evt21}[format]
     word = _FORMATS[format][2]
     state = np.array([-1, -1, -1], dtype=np.int64)  # time high, time low, y
-    try:
-        with tmp.open("wb") as f:
-            f.write(_header(format, width, height))
-            for ev, tr in _chunks(events, triggers):
-                span_words = _fill_words(format, ev, tr, state)
-                out = np.empty(4 * (ev.size + tr.size) + span_words + 16, dtype=word)
-                n = encode(ev["t"], ev["x"], ev["y"], ev["p"],
-                           tr["t"], tr["value"], tr["id"], out, state)
-                out[:n].tofile(f)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic.replacing(path) as tmp, tmp.open("wb") as f:
+        f.write(_header(format, width, height))
+        for ev, tr in _chunks(events, triggers):
+            span_words = _fill_words(format, ev, tr, state)
+            out = np.empty(4 * (ev.size + tr.size) + span_words + 16, dtype=word)
+            n = encode(ev["t"], ev["x"], ev["y"], ev["p"],
+                       tr["t"], tr["value"], tr["id"], out, state)
+            out[:n].tofile(f)
     return path
 
 

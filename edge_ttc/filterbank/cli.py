@@ -24,9 +24,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="recording: EVT 3.0 / EVT 2.0 RAW, DAT, AEDAT4, or a recording folder")
     parser.add_argument("--profile", default="dart",
                         help="profile name (dart, ball) or TOML file (default: dart)")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                         help="override a profile key, e.g. filterbank.representation=bins477 "
-                             "(repeatable; values are TOML)")
+                             "(repeatable)")
     parser.add_argument("--out", metavar="NPZ", help="write arrays x (N,C,H,W uint8), t_us")
     parser.add_argument("--png", metavar="DIR", help="write channel mosaics of some readouts")
     parser.add_argument("--png-count", type=int, default=8, metavar="N",
@@ -40,11 +40,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     from edge_ttc.events import open_recording, read_events
     from edge_ttc.filterbank.render import render_counted
-    from edge_ttc.profiles import load_profile, parse_override
+    from edge_ttc.profiles import load_profile, parse_overrides
 
     if not args.out and not args.png:
         raise ConfigError("nothing to write: give --out NPZ and/or --png DIR")
-    profile = load_profile(args.profile, dict(parse_override(s) for s in args.set))
+    profile = load_profile(args.profile, parse_overrides(args.set))
     source = _events_file(Path(args.source))
     info = open_recording(source, args.geometry)
     _check_geometry(info.width, info.height, profile, source)

@@ -4,11 +4,10 @@ folders, alone or a whole session from its manifest; simulate such a session."""
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
-import typing
 from pathlib import Path
 
+from edge_ttc import overrides
 from edge_ttc.rig.cli_common import (
     add_mocap_arguments,
     add_sync_arguments,
@@ -69,8 +68,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     sim.add_argument("--shots", type=int, default=2)
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--out", required=True)
-    sim.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                     help="override a RigSimConfig field, e.g. poses=6 (repeatable)")
+    sim.add_argument("--set", dest="overrides", action="append", default=[],
+                     metavar="SECTION.KEY=VALUE",
+                     help="override a RigSimConfig field, e.g. rig.poses=6 (repeatable; the "
+                          "section may be left out)")
 
 
 def _opts(args):
@@ -120,40 +121,13 @@ def _session(args) -> int:
     return 0
 
 
-def _parse_overrides(items: list[str]):
-    from edge_ttc.rig.simrig import RigSimConfig
-
-    hints = typing.get_type_hints(RigSimConfig)
-    values = {}
-    for item in items:
-        key, sep, text = item.partition("=")
-        key = key.strip()
-        if not sep or key not in hints:
-            raise RigError(f"--set {item!r}: unknown key; known: {', '.join(hints)}")
-        kind = hints[key]
-        try:
-            if kind is bool:
-                values[key] = text.strip().lower() in ("1", "true", "yes", "on")
-            elif kind is int:
-                values[key] = int(text)
-            elif kind is float:
-                values[key] = float(text)
-            elif kind is str:
-                values[key] = text
-            else:
-                values[key] = tuple(float(v) for v in text.split(","))
-        except ValueError:
-            raise RigError(f"--set {key}: cannot read {text!r}") from None
-    return values
-
-
 def _simulate(args) -> int:
     from edge_ttc.rig.simrig import RigSimConfig, simulate_session
 
     if args.shots < 0:
         raise RigError("--shots must be >= 0")
     rc = RigSimConfig(object=args.object, shots=args.shots, seed=args.seed)
-    rc = dataclasses.replace(rc, **_parse_overrides(args.overrides))
+    rc = overrides.apply(rc, args.overrides, "rig")
     session = simulate_session(rc, args.out)
     print(json.dumps({"out": args.out, "shots": [s["name"] for s in session["shots"]],
                       "calibration": session["calibration"]}, indent=2))

@@ -1,9 +1,7 @@
-"""The model on the loop's side: which file a profile means, and inference without allocation.
+"""The model on the loop's side: its wire id, and inference without allocation.
 
-``resolve_model(profile, override)`` turns ``[model] file`` into a path: relative to the
-folder of the profile file first (so ``profiles/dart.toml`` finds ``profiles/models/dart.onnx``
-in a source tree and in an installed ``share/edge-ttc/profiles``), then to each folder of the
-profile search path. A missing file is a ``ModelFileError`` that names what was looked for.
+Which file a profile means is ``edge_ttc.profiles.model_file`` (the one resolver, shared with
+``edge-ttc eval``).
 
 ``BoundModel`` wraps a ``ModelRunner`` with one onnxruntime I/O binding per input slot: the
 readout buffers are the input tensors and the outputs land in preallocated arrays, so a step
@@ -14,51 +12,14 @@ third of them), and skips the copies ``run()`` makes (0.52 vs 0.79 ms median, sa
 
 from __future__ import annotations
 
-import hashlib
-import os
-from pathlib import Path
-
 import numpy as np
 
-from edge_ttc.errors import EdgeTTCError
-from edge_ttc.profiles import Profile, profile_dirs
-
-
-class ModelFileError(EdgeTTCError):
-    """The profile's model file (or --model) does not exist."""
-
-
-def resolve_model(profile: Profile, override: str | os.PathLike | None = None) -> Path:
-    if override:
-        p = Path(override)
-        if not p.is_file():
-            raise ModelFileError(f"model file not found: {p}")
-        return p
-    name = profile.model.file
-    if not name:
-        raise ModelFileError(f"profile {profile.name!r} names no model ([model] file); "
-                             "pass --model MODEL.onnx")
-    rel = Path(name)
-    if rel.is_absolute():
-        candidates = [rel]
-    else:
-        bases = [Path(profile.source).parent] if profile.source else []
-        bases += [d for d in profile_dirs() if d not in bases]
-        candidates = [b / rel for b in bases]
-    for c in candidates:
-        if c.is_file():
-            return c
-    raise ModelFileError(
-        f"profile {profile.name!r} names model {name!r}, but no such file exists (looked for "
-        f"{', '.join(str(c) for c in candidates)}). The bundled {profile.name} model is not "
-        "there yet: train and export one (`edge-ttc export ckpt.pt -o MODEL.onnx`) and pass "
-        "--model MODEL.onnx, or put it at the first path above"
-    )
+from edge_ttc.hashing import file_sha256
 
 
 def model_id(contract: dict, path: str) -> int:
     """A u32 naming the model on the wire (HELLO, STATUS): from the checkpoint's sha256."""
-    sha = contract.get("checkpoint_sha256") or hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    sha = contract.get("checkpoint_sha256") or file_sha256(path)
     return int(str(sha)[:8], 16)
 
 

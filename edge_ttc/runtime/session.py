@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import IO
 
 from edge_ttc.errors import EdgeTTCError
-from edge_ttc.profiles import Profile, load_profile, parse_override
+from edge_ttc.profiles import Profile, load_profile, model_file, parse_overrides
 
 
 class ReceiverError(EdgeTTCError):
@@ -25,16 +25,15 @@ class ReceiverError(EdgeTTCError):
 
 
 def load(profile: str, overrides: list[str] | None = None) -> Profile:
-    return load_profile(profile, dict(parse_override(o) for o in overrides or []))
+    return load_profile(profile, parse_overrides(overrides or []))
 
 
 def open_model(profile: Profile, model: str | None = None):
     """(ModelRunner, path): the contract is checked against the profile here, so a model that
     does not fit is refused before anything runs."""
-    from edge_ttc.runtime.infer import resolve_model
     from edge_ttc.runtime.model import ModelRunner
 
-    path = resolve_model(profile, model)
+    path = model_file(profile, model)
     return ModelRunner(path, profile, threads=profile.model.threads), path
 
 

@@ -54,15 +54,13 @@ def _progress(start: float):
 
 
 def run(args) -> int:
-    from edge_ttc.sim.config import SimConfig, apply_overrides, known_keys, with_noise
+    from edge_ttc.overrides import help_lines, wants_help
+    from edge_ttc.sim.config import ROOT, SimConfig, apply_overrides, with_noise
     from edge_ttc.sim.recording import simulate_set
 
-    if any(o.strip() in ("help", "help=1") for o in args.overrides):
+    if wants_help(args.overrides):
         # every knob with the value this --object and --noise would use
-        cfg = with_noise(SimConfig(object=args.object), args.noise).to_dict()
-        for key in known_keys():
-            head, _, name = key.rpartition(".")
-            print(f"{key}={cfg[head][name] if head else cfg[name]}")
+        print("\n".join(help_lines(with_noise(SimConfig(object=args.object), args.noise), ROOT)))
         return 0
     if args.count < 1:
         raise ConfigError(f"--count must be >= 1, got {args.count}")
@@ -72,7 +70,7 @@ def run(args) -> int:
     cfg = apply_overrides(cfg, (["randomise.enabled=true"] if args.randomise else [])
                           + list(args.overrides))
     if cfg.object != args.object:
-        raise ConfigError("--set object=... conflicts with --object; use --object")
+        raise ConfigError("--set sim.object=... conflicts with --object; use --object")
     start = time.perf_counter()
     index = simulate_set(cfg, args.count, args.seed, args.out, workers=args.workers,
                          progress=_progress(start))

@@ -12,15 +12,16 @@ a white (reflectance 1) surface at the reference illumination ``dvs.lux_ref``.
 from __future__ import annotations
 
 import dataclasses
-import difflib
-import math
 import typing
 from dataclasses import dataclass, field
 
+from edge_ttc import overrides
 from edge_ttc.errors import ConfigError
+from edge_ttc.typed import build
 
 OBJECTS = ("ball", "dart")
 NOISE_PRESETS = ("none", "default", "high")
+ROOT = "sim"  # the --set section of SimConfig's own fields (sim.object)
 
 
 @dataclass(frozen=True)
@@ -365,71 +366,17 @@ def with_noise(cfg: SimConfig, preset: str) -> SimConfig:
     return dataclasses.replace(cfg, dvs=dataclasses.replace(cfg.dvs, **NOISE_SETTINGS[preset]))
 
 
-def known_keys(cfg: SimConfig | None = None) -> list[str]:
-    """Every dotted key ``--set`` accepts."""
-    cfg = cfg or SimConfig()
-    keys = []
-    for f in dataclasses.fields(cfg):
-        value = getattr(cfg, f.name)
-        if dataclasses.is_dataclass(value):
-            keys += [f"{f.name}.{g.name}" for g in dataclasses.fields(value)]
-        else:
-            keys.append(f.name)
-    return keys
-
-
-def _parse(text: str, kind, key: str):
-    try:
-        if kind is bool:
-            low = text.strip().lower()
-            if low in ("1", "true", "yes", "on"):
-                return True
-            if low in ("0", "false", "no", "off"):
-                return False
-            raise ValueError(text)
-        if kind is int:
-            return int(text)
-        if kind is float:
-            value = float(text)
-            if math.isnan(value):
-                raise ValueError(text)
-            return value
-        return str(text)
-    except ValueError:
-        raise ConfigError(f"--set {key}: cannot read {text!r} as {kind.__name__}") from None
+def known_keys() -> list[str]:
+    """Every dotted key ``--set`` accepts (``sim.object`` and ``SECTION.KEY``)."""
+    return list(overrides.keys(SimConfig, ROOT))
 
 
 def apply_overrides(cfg: SimConfig, items: typing.Iterable[str]) -> SimConfig:
-    """A new config with ``KEY=VALUE`` items applied; unknown keys raise ConfigError."""
-    sections: dict[str, dict] = {}
-    top: dict = {}
-    valid = known_keys(cfg)
-    for item in items:
-        key, sep, text = item.partition("=")
-        key = key.strip()
-        if not sep:
-            raise ConfigError(f"--set expects KEY=VALUE, got {item!r}")
-        if key not in valid:
-            near = difflib.get_close_matches(key, valid, n=3, cutoff=0.6)
-            hint = f" (did you mean {', '.join(near)}?)" if near else ""
-            raise ConfigError(f"unknown simulator key {key!r}{hint}; sections: "
-                              f"{', '.join(sorted({k.split('.')[0] for k in valid}))}; "
-                              "`edge-ttc simulate ... --set help` lists every key")
-        head, _, name = key.rpartition(".")
-        owner = getattr(cfg, head) if head else cfg
-        kind = typing.get_type_hints(type(owner))[name]
-        value = _parse(text, kind, key)
-        (sections.setdefault(head, {}) if head else top)[name] = value
-    new_sections = {s: dataclasses.replace(getattr(cfg, s), **kv) for s, kv in sections.items()}
-    return dataclasses.replace(cfg, **new_sections, **top)
+    """A new config with ``SECTION.KEY=VALUE`` items applied (``edge_ttc.overrides``);
+    unknown keys and bad values raise ConfigError."""
+    return overrides.apply(cfg, items, ROOT)
 
 
 def from_dict(data: dict) -> SimConfig:
     """Rebuild a config from ``to_dict()`` output (e.g. a recording.json's ``config``)."""
-    items = []
-    for key, value in data.items():
-        if isinstance(value, dict):
-            items += [f"{key}.{k}={v}" for k, v in value.items()]
-        else:
-            items.append(f"{key}={value}")
-    return apply_overrides(SimConfig(), items)
+    return build(SimConfig, data, "simulator config")

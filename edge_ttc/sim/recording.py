@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from edge_ttc import __version__
+from edge_ttc import __version__, atomic
 from edge_ttc.bins import R_EDGES_M, THETA_EDGES_DEG
 from edge_ttc.errors import EdgeTTCError
 from edge_ttc.events import EVENT_DTYPE
@@ -384,9 +384,7 @@ def repair_first_event(folder: str | os.PathLike) -> tuple[int | None, int | Non
                                meta["t_near_us"])]
     meta["t_first_event_us"] = int(obj["t"].min()) if obj.size else None
     meta["events"]["object_events"] = int(obj.size)
-    tmp = folder / "recording.json.tmp"
-    tmp.write_text(json.dumps(meta, indent=2) + "\n")
-    os.replace(tmp, folder / "recording.json")
+    atomic.write_json(folder / "recording.json", meta)
     return old, meta["t_first_event_us"]
 
 

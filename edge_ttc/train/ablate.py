@@ -20,13 +20,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import subprocess
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
+from edge_ttc import atomic
 from edge_ttc.errors import EdgeTTCError
 from edge_ttc.train.metrics import PAPER_ABLATION_RATIOS
 
@@ -231,6 +231,4 @@ def format_summary(summary: dict[str, Any]) -> str:
 
 
 def _write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(json.dumps(obj, indent=2) + "\n")
-    os.replace(tmp, path)
+    atomic.write_json(path, obj)

@@ -15,6 +15,7 @@ from typing import Any
 
 import torch
 
+from edge_ttc import atomic
 from edge_ttc.errors import EdgeTTCError
 from edge_ttc.hashing import file_sha256
 from edge_ttc.train.model import ModelConfig, TTCNet
@@ -58,9 +59,8 @@ def save_checkpoint(
         **(extra or {}),
     }
     path = Path(path)
-    tmp = path.with_name(path.name + ".part")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    with atomic.replacing(path) as tmp:
+        torch.save(payload, tmp)
     return path
 
 

@@ -21,9 +21,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--report", required=True, help="JSON report to write")
     parser.add_argument("--plots", help="folder for the figures (PNG)")
     parser.add_argument("--batch", type=int, default=64, help="readouts per model call")
-    parser.add_argument("--smoother", action="append", default=[], metavar="KEY=VALUE",
-                        help="override the profile's [smoother], e.g. forgetting=0.2 "
-                             "(repeatable)")
+    parser.add_argument("--smoother", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="override the profile's [smoother], e.g. smoother.forgetting=0.2 "
+                             "(repeatable; read as --set is; the section may be left out)")
     parser.add_argument("--fit-smoother", action="store_true",
                         help="grid-search the smoother's forgetting and likelihood power on "
                              "these recordings and report with the best (development "

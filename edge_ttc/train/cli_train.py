@@ -24,8 +24,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", help="a JSON or TOML file of training settings over the "
                                          "preset")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        metavar="KEY=VALUE", help="override one setting, e.g. lr=3e-4 or "
-                                                  "model.hidden=96 (repeatable)")
+                        metavar="SECTION.KEY=VALUE",
+                        help="override one setting, e.g. train.lr=3e-4 or model.hidden=96 "
+                             "(repeatable; train.* may be written without its section)")
     parser.add_argument("--epochs", type=int, help="number of epochs (overrides the preset)")
     parser.add_argument("--seed", type=int, help="seed of every random choice")
     parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
@@ -54,9 +55,9 @@ def resolve_config(args, profile_name: str):
         cfg = TrainConfig.from_dict(merged, args.config)
     items = list(args.overrides)
     if args.epochs is not None:
-        items.append(f"epochs={args.epochs}")
+        items.append(f"train.epochs={args.epochs}")
     if args.seed is not None:
-        items.append(f"seed={args.seed}")
+        items.append(f"train.seed={args.seed}")
     return name, apply_overrides(cfg, items) if items else cfg
 
 

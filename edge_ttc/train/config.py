@@ -1,24 +1,25 @@
-"""Training configuration: one frozen dataclass, named presets, typed ``KEY=VALUE`` overrides.
+"""Training configuration: one frozen dataclass, named presets, typed ``--set`` overrides.
 
 Presets (``PRESETS``): ``dart`` and ``ball`` are the default models, sized to train on a 2-core
 CPU in at most 45 minutes each (``max_minutes`` stops a slow machine there, after the epoch that
-crosses it, and the log says so; ``--set lr_schedule=budget`` plans the learning-rate decay over
-the epochs that fit in it instead); ``quick`` is the CI configuration (a smaller network, seconds
-per epoch). The profile name picks the preset unless ``--preset``/``--quick`` say otherwise.
+crosses it, and the log says so; ``--set train.lr_schedule=budget`` plans the learning-rate
+decay over the epochs that fit in it instead); ``quick`` is the CI configuration (a smaller
+network, seconds per epoch). The profile name picks the preset unless ``--preset``/``--quick``
+say otherwise.
 
 No torch here: the CLI parses and validates a configuration before anything heavy is imported.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import tomllib
 from dataclasses import dataclass, field
 from typing import Any
 
+from edge_ttc import overrides
 from edge_ttc.errors import ConfigError
-from edge_ttc.typed import build, parse_override, plain
+from edge_ttc.typed import build, plain
 
 SELECT = ("score", "loss")
 SYMMETRIES = ("none", "flip_x", "d4")
@@ -28,6 +29,7 @@ ENSEMBLES = ("none", "flip_x", "d2", "d4")
 INITS = ("kaiming", "torch")
 TAU_LOSSES = ("mse", "mse_rel", "l1_rel")
 SCHEDULES = ("epochs", "budget")
+ROOT = "train"  # the --set section of TrainConfig's own fields (train.lr; model.* is its own)
 
 
 @dataclass(frozen=True)
@@ -176,29 +178,13 @@ def default_preset(profile_name: str) -> str:
 
 
 def apply_overrides(cfg: TrainConfig, items: list[str]) -> TrainConfig:
-    """``["lr=3e-4", "model.hidden=96"]`` -> a new config; unknown keys and bad types raise."""
-    d = cfg.to_dict()
-    for text in items:
-        key, value = parse_override(text)
-        target, parts = d, key.split(".")
-        for p in parts[:-1]:
-            if not isinstance(target.get(p), dict):
-                raise ConfigError(f"train override {key!r}: {p!r} is not a section")
-            target = target[p]
-        if parts[-1] not in target:
-            raise ConfigError(f"train override: unknown key {key!r} (known: {known_keys()})")
-        target[parts[-1]] = value
-    return TrainConfig.from_dict(d, "train overrides")
+    """``["train.lr=3e-4", "model.hidden=96"]`` -> a new config (``edge_ttc.overrides``; the
+    flat ``lr=3e-4`` is read the same); unknown keys and bad values raise ConfigError."""
+    return overrides.apply(cfg, items, ROOT)
 
 
 def known_keys() -> list[str]:
-    keys = []
-    for f in dataclasses.fields(TrainConfig):
-        if f.name == "model":
-            keys += [f"model.{m.name}" for m in dataclasses.fields(ModelOverrides)]
-        else:
-            keys.append(f.name)
-    return keys
+    return list(overrides.keys(TrainConfig, ROOT))
 
 
 def load_config_file(path: str) -> dict[str, Any]:

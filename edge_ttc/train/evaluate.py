@@ -16,7 +16,6 @@ contract other tools read.
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -26,6 +25,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from edge_ttc import atomic
 from edge_ttc.decode import decide, r_cost, theta_cost
 from edge_ttc.errors import EdgeTTCError
 from edge_ttc.train import baseline as B
@@ -120,23 +120,6 @@ def contract_profile(path: str | os.PathLike):
                               "filterbank": c["filterbank"]}, where=str(path))
 
 
-def bundled_model(profile) -> Path:
-    """The model a profile ships with (``[model] file``, relative to the profile's folder, then
-    to each profile folder)."""
-    from edge_ttc.profiles import profile_dirs
-
-    rel = profile.model.file
-    if not rel:
-        raise EvalError(f"profile {profile.name!r} names no bundled model ([model] file); "
-                        "pass --model")
-    bases = ([Path(profile.source).parent] if profile.source else []) + profile_dirs()
-    for base in bases:
-        if (base / rel).is_file():
-            return base / rel
-    raise EvalError(f"profile {profile.name!r}: bundled model {rel!r} not found (looked in "
-                    f"{[str(b) for b in bases]}); pass --model")
-
-
 def open_model(model: str | os.PathLike | None, profile_arg, batch: int = 64,
                ensemble: str | None = None):
     """(predictor, profile): the model, and the profile it is checked against. ``ensemble``
@@ -151,15 +134,11 @@ def open_model(model: str | os.PathLike | None, profile_arg, batch: int = 64,
 
 
 def _open_model(model, profile_arg, batch: int, ensemble: str | None):
-    from edge_ttc.profiles import load_profile
+    from edge_ttc.profiles import load_profile, model_file
 
-    if model is None:
-        if profile_arg is None:
-            raise EvalError("without --model, --profile names the bundled model to use")
-        model = bundled_model(load_profile(profile_arg))
-    path = Path(model)
-    if not path.is_file():
-        raise EvalError(f"{path}: no such model file")
+    if model is None and profile_arg is None:
+        raise EvalError("without --model, --profile names the bundled model to use")
+    path = model_file(None if model is not None else load_profile(profile_arg), model)
     if path.suffix == ".onnx":
         profile = load_profile(profile_arg) if profile_arg else contract_profile(path)
         return OnnxPredictor(path, profile, batch), profile
@@ -508,26 +487,11 @@ def fit_tau(scored: list[Scored], base_cfg) -> dict[str, Any]:
 
 
 def with_smoother_overrides(cfg, items: list[str]):
-    """``["forgetting=0.2", "likelihood_power=0.5"]`` over a SmootherConfig (typed, checked)."""
-    import dataclasses
+    """``["smoother.forgetting=0.2", "likelihood_power=0.5"]`` over a SmootherConfig, read as
+    every ``--set`` is (edge_ttc.overrides); SmootherConfig checks the values."""
+    from edge_ttc.overrides import apply
 
-    from edge_ttc.errors import ConfigError
-    from edge_ttc.profiles import parse_override
-
-    known = {f.name for f in dataclasses.fields(cfg)}
-    changes = {}
-    for item in items:
-        key, value = parse_override(item)
-        key = key.removeprefix("smoother.")
-        if key not in known:
-            raise ConfigError(f"unknown smoother key {key!r}; known: {sorted(known)}")
-        if key in ("decision", "tau_filter"):
-            changes[key] = str(value)
-            continue
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"smoother {key} must be a number, got {value!r}")
-        changes[key] = float(value)
-    return dataclasses.replace(cfg, **changes)  # SmootherConfig checks the values
+    return apply(cfg, items, "smoother")
 
 
 def resmooth(scored: list[Scored], cfg) -> None:
@@ -647,9 +611,7 @@ def _progress(log: TextIO, tty: bool, done: int, total: int, name: str) -> None:
 def write_report(report: dict[str, Any], path: str | os.PathLike) -> None:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.name + ".part")
-    tmp.write_text(json.dumps(report, indent=2, allow_nan=True) + "\n")
-    os.replace(tmp, p)
+    atomic.write_json(p, report, allow_nan=True)
 
 
 def _fused_tau(smoothed: dict) -> str:

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
-import hashlib
 import json
 import math
 import os
@@ -30,8 +29,10 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from edge_ttc import atomic
 from edge_ttc.decode import decide, r_cost, theta_cost
 from edge_ttc.errors import EdgeTTCError
+from edge_ttc.hashing import file_sha256
 from edge_ttc.train.checkpoint import save_checkpoint
 from edge_ttc.train.config import TrainConfig
 from edge_ttc.train.metrics import core_metrics, paper_targets
@@ -74,7 +75,7 @@ def dist_env() -> Dist:
 
 
 def dataset_hash(data: str | os.PathLike) -> str:
-    return hashlib.sha256((Path(data) / "summary.json").read_bytes()).hexdigest()
+    return file_sha256(Path(data) / "summary.json")
 
 
 def split_by_recording(sources, val_fraction: float, seed: int) -> tuple[list[str], list[str]]:
@@ -279,9 +280,7 @@ def _csv(v: Any) -> str:
 
 
 def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic.write_text(path, text)
 
 
 class Trainer:

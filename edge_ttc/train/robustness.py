@@ -15,7 +15,6 @@ another model is scored on the same recordings without simulating them again.
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -25,6 +24,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from edge_ttc import atomic
 from edge_ttc.errors import ConfigError
 from edge_ttc.sim.config import RandomiseConfig, SimConfig, apply_overrides
 
@@ -287,10 +287,7 @@ def write_figure(report: dict[str, Any], path: str | os.PathLike) -> Path:
 
 def write_report(report: dict[str, Any], path: str | os.PathLike) -> Path:
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(report, indent=2) + "\n")
-    os.replace(tmp, path)
-    return path
+    return atomic.write_json(path, report)
 
 
 def format_table(report: dict[str, Any]) -> str:
