@@ -132,7 +132,9 @@ def find_recordings(folder: str | os.PathLike) -> list[Path]:
     sub-folder holding a recording.json (sorted by name)."""
     root = Path(folder)
     if not root.is_dir():
-        raise DatasetError(f"{root}: no such recordings folder")
+        what = "a file" if root.is_file() else "no such recordings folder"
+        raise DatasetError(f"{root}: {what}; expected a folder of recordings (edge-ttc simulate "
+                           "--out, or recording assemble)")
     index = root / "index.json"
     if index.is_file():
         try:

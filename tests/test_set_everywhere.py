@@ -77,7 +77,7 @@ def test_run_and_profile(command, dart_recording, tmp_path, capsys):
     out = tmp_path / "report"
     argv = [command, "--source", str(dart_recording), "--profile", "dart"]
     argv += ["--quiet", "--report", str(out / "report.json")] if command == "run" else [
-        "--out", str(out)]
+        "--out", str(out), "--serial", "none"]
     _refuses_bad_values(capsys, argv, "latency.budget_us")
     _refused(capsys, [*argv, *_sets("readout_period_us=2000")],
              "--set readout_period_us: name the section: filterbank.readout_period_us")

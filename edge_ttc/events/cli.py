@@ -16,7 +16,11 @@ PEAK_BIN_US = 1000  # peak rate is the busiest 1 ms
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("file", nargs="?", help="recording (EVT 3.0 / 2.1 / 2.0 RAW, DAT, AEDAT4)")
+    parser.add_argument("--source", metavar="FILE|FOLDER",
+                        help="recording: EVT 3.0 / 2.1 / 2.0 RAW, DAT, AEDAT4, or a recording "
+                             "folder (its events.raw), as run and profile take it")
+    parser.add_argument("file", nargs="?", metavar="FILE",
+                        help="the same as --source FILE (kept for the shorter spelling)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument(
         "--geometry", metavar="WxH", help="sensor size, for files whose header does not state it"
@@ -89,11 +93,15 @@ def _print_text(s: dict) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from edge_ttc.errors import EdgeTTCError
+    from edge_ttc.events import events_file
 
-    if args.example == bool(args.file):
-        raise EdgeTTCError("give a FILE or --example (one of them)")
+    if args.source and args.file:
+        raise EdgeTTCError("give the recording once: --source FILE or FILE, not both")
+    given = args.source or args.file
+    if args.example == bool(given):
+        raise EdgeTTCError("give a recording (--source FILE|FOLDER) or --example (one of them)")
     with tempfile.TemporaryDirectory() as tmp:
-        path = args.file
+        path = str(events_file(given)) if given else None
         if args.example:
             from edge_ttc.events.example import write_example
 

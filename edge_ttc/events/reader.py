@@ -85,6 +85,21 @@ def _check_path(path: str | os.PathLike) -> Path:
     return p
 
 
+def events_file(path: str | os.PathLike) -> Path:
+    """The event file a command reads for ``path``: the file itself, or a recording folder's
+    ``events.raw`` (the simulator's and the rig's format), so every command takes either."""
+    p = Path(path)
+    if p.is_dir():
+        if not (p / "events.raw").is_file():
+            raise EventFormatError(f"{p}: a folder without events.raw; expected an event file "
+                                   "(EVT 3.0 / 2.1 / 2.0 RAW, DAT, AEDAT4) or a recording folder")
+        return p / "events.raw"
+    if not p.exists():
+        raise EventFormatError(f"{p}: no such file or folder; expected an event file or a "
+                               "recording folder")
+    return p
+
+
 def _resolve_geometry(path: Path, stated: tuple[int, int] | None, given: Geometry, hint: str):
     explicit = _as_geometry(given)
     if stated and explicit and stated != explicit:

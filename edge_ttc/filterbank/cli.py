@@ -38,14 +38,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from edge_ttc.events import open_recording, read_events
+    from edge_ttc.events import events_file, open_recording, read_events
     from edge_ttc.filterbank.render import render_counted
     from edge_ttc.profiles import load_profile, parse_overrides
 
     if not args.out and not args.png:
         raise ConfigError("nothing to write: give --out NPZ and/or --png DIR")
     profile = load_profile(args.profile, parse_overrides(args.set))
-    source = _events_file(Path(args.source))
+    source = events_file(args.source)
     info = open_recording(source, args.geometry)
     _check_geometry(info.width, info.height, profile, source)
     t0 = time.perf_counter()
@@ -74,16 +74,6 @@ def run(args) -> int:
               f"events (outside the crop {counters['outside']}, late {counters['late']}) in "
               f"{summary['render_s']} s", file=sys.stderr)
     return 0
-
-
-def _events_file(path: Path) -> Path:
-    """A recording folder (the simulator's format) holds its events in events.raw."""
-    if path.is_dir():
-        inner = path / "events.raw"
-        if not inner.is_file():
-            raise ConfigError(f"{path}: a folder, but without events.raw")
-        return inner
-    return path
 
 
 def _check_geometry(width: int, height: int, profile, source: Path) -> None:

@@ -47,7 +47,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                      help="the object's marker(s) (several: their centroid)")
     asm.add_argument("--calibration", required=True, help="from `edge-ttc calibrate spatial`")
     add_sync_arguments(asm)
-    asm.add_argument("--object", choices=("ball", "dart"), required=True)
+    asm.add_argument("--object", choices=("ball", "dart"), required=True,
+                     help="what was thrown (its size: --diameter-m, --length-m, --tip-length-m)")
     asm.add_argument("--diameter-m", type=float, required=True, help="object diameter (m)")
     asm.add_argument("--length-m", type=float, default=0.0, help="dart length (m)")
     asm.add_argument("--tip-length-m", type=float, default=0.0, help="dart tip length (m)")
@@ -60,14 +61,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
     ses.add_argument("session", help="session manifest JSON (see edge_ttc/rig/README.md, or "
                                      "`simulate-session`'s session.json)")
     ses.add_argument("--out", required=True, help="the set folder to write")
-    ses.add_argument("--model", choices=("radial2", "radial3", "full"), default="radial2")
+    ses.add_argument("--model", choices=("radial2", "radial3", "full"), default="radial2",
+                     help="lens distortion model the calibration fits (default radial2)")
     _options(ses)
     sim = sub.add_parser("simulate-session",
                          help="a simulated rig session: board recording, shots, VICON CSVs")
-    sim.add_argument("--object", choices=("ball", "dart"), required=True)
-    sim.add_argument("--shots", type=int, default=2)
-    sim.add_argument("--seed", type=int, default=0)
-    sim.add_argument("--out", required=True)
+    sim.add_argument("--object", choices=("ball", "dart"), required=True,
+                     help="what the simulated rig throws")
+    sim.add_argument("--shots", type=int, default=2, help="shots to simulate (default 2)")
+    sim.add_argument("--seed", type=int, default=0, help="session seed (default 0)")
+    sim.add_argument("--out", required=True, help="session folder to write (session.json, "
+                                                  "calibration/, shots/, VICON CSVs)")
     sim.add_argument("--set", dest="overrides", action="append", default=[],
                      metavar="SECTION.KEY=VALUE",
                      help="override a RigSimConfig field, e.g. rig.poses=6 (repeatable; the "

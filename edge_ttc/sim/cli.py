@@ -12,7 +12,8 @@ HELP = "simulate ball drops or dart shots as DVS recordings with exact ground tr
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--object", choices=("ball", "dart"), required=True)
+    parser.add_argument("--object", choices=("ball", "dart"), required=True,
+                        help="what to simulate: ball drops or dart shots")
     parser.add_argument("--count", type=int, required=True, help="recordings to simulate")
     parser.add_argument("--seed", type=int, required=True,
                         help="set seed: recording i gets a seed derived from (seed, i)")

@@ -478,6 +478,22 @@ def load_recording(folder: str | os.PathLike) -> tuple[dict, np.ndarray, np.ndar
     return meta, data[:, 0], data[:, 1:]
 
 
+def recording_folder(path: str | os.PathLike) -> Path:
+    """The recording folder ``path`` names: the folder itself, or the folder of a file inside
+    it (``events.raw``, ``recording.json``), so a command takes either."""
+    p = Path(path)
+    expected = ("expected a recording folder (recording.json, trajectory.csv, events.raw) or "
+                "a file inside one")
+    if not p.exists():
+        raise SimulationError(f"{p}: no such file or folder; {expected}")
+    if p.is_file():
+        if not (p.parent / "recording.json").is_file():
+            raise SimulationError(f"{p}: a file with no recording.json beside it (no ground "
+                                  f"truth); {expected}")
+        return p.parent
+    return p
+
+
 def recording_name(kind: str, index: int) -> str:
     return f"{kind}_{index:05d}"
 

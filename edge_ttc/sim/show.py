@@ -16,7 +16,11 @@ HELP = "draw event frames of a simulated recording with its ground truth (PNG)"
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("recording", help="a recording folder written by `edge-ttc simulate`")
+    parser.add_argument("--source", metavar="FOLDER|FILE",
+                        help="a recording with ground truth: a folder written by `edge-ttc "
+                             "simulate` (or `recording assemble`), or its events.raw")
+    parser.add_argument("recording", nargs="?", metavar="FOLDER",
+                        help="the same as --source FOLDER (kept for the shorter spelling)")
     parser.add_argument("--out", required=True, help="output image (PNG)")
     parser.add_argument("--frames", type=int, default=6, help="event frames to draw (default 6)")
     parser.add_argument("--window-us", type=float, default=None,
@@ -31,9 +35,13 @@ def run(args) -> int:
         raise EdgeTTCError("show needs matplotlib: pip install 'edge-ttc[viz]'") from None
     matplotlib.use("Agg")
     from edge_ttc.sim.figure import draw_recording
+    from edge_ttc.sim.recording import recording_folder
 
     if args.frames < 1 or args.frames > 12:
         raise EdgeTTCError("--frames must be in 1..12")
-    out = draw_recording(Path(args.recording), Path(args.out), args.frames, args.window_us)
+    if bool(args.source) == bool(args.recording):
+        raise EdgeTTCError("give the recording once: --source FOLDER or FOLDER")
+    out = draw_recording(recording_folder(args.source or args.recording), Path(args.out),
+                         args.frames, args.window_us)
     print(out)
     return 0

@@ -16,7 +16,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", help="checkpoint (.pt) or ONNX model (default: the profile's "
                                         "bundled model)")
     parser.add_argument("--recordings", required=True,
-                        help="a recording folder or a folder of them")
+                        help="a recording folder (or its events.raw), or a folder of them")
     parser.add_argument("--profile", help="profile name or TOML (default: the model's own)")
     parser.add_argument("--report", required=True, help="JSON report to write")
     parser.add_argument("--plots", help="folder for the figures (PNG)")

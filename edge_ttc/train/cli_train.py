@@ -29,7 +29,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "(repeatable; train.* may be written without its section)")
     parser.add_argument("--epochs", type=int, help="number of epochs (overrides the preset)")
     parser.add_argument("--seed", type=int, help="seed of every random choice")
-    parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"))
+    parser.add_argument("--device", default="cpu", choices=("cpu", "cuda"),
+                        help="where to train (default cpu)")
     parser.add_argument("--resume", action="store_true",
                         help="continue from <out>.last.pt (same data and settings)")
     parser.add_argument("--show-config", action="store_true",

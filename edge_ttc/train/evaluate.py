@@ -181,14 +181,17 @@ class Scored:
 
 
 def list_recordings(folder) -> list[Path]:
-    """A recording folder, a folder of them (sorted by name), or a list of either."""
+    """A recording folder (or a file in one), a folder of them (sorted by name), or a list of
+    these."""
     if isinstance(folder, list | tuple):
         return [r for f in folder for r in list_recordings(f)]
+    from edge_ttc.sim.recording import recording_folder
+
     root = Path(folder)
+    if root.is_file() or not root.exists():
+        return [recording_folder(root)]  # a file inside a recording folder, or the reason not
     if (root / "recording.json").is_file():
         return [root]
-    if not root.is_dir():
-        raise EvalError(f"{root}: no such folder")
     recs = sorted(p for p in root.iterdir() if (p / "recording.json").is_file())
     if not recs:
         raise EvalError(f"{root}: no recordings (folders with recording.json) inside")
