@@ -22,7 +22,7 @@ THETA_EDGES_DEG: tuple[float, ...] = tuple(float(30 * i) for i in range(13))
 """θ bin edges in degrees, 0..360 in 30° steps: bin j is [edges[j], edges[j+1])."""
 
 DECISIONS: tuple[str, ...] = ("min_risk", "argmax")
-"""How a bin is read from a distribution over the grid (``edge_ttc.decode``): ``min_risk``, the
+"""How a bin is read from a distribution over the grid (``edge_ttc.decision``): ``min_risk``, the
 bin of least expected metric cost, or ``argmax``, the most probable bin."""
 
 N_R_BINS = len(R_EDGES_M) - 1

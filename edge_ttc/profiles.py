@@ -161,7 +161,7 @@ class SmootherConfig:
     forgetting: float = 0.05  # ε: weight of the uniform distribution mixed into each prior
     likelihood_power: float = 1.0  # β: tempering of each network output
     floor: float = 1e-4  # likelihood floor, per bin
-    # How a bin is read from a distribution, the network's or the posterior (edge_ttc.decode):
+    # How a bin is read from a distribution, the network's or the posterior (edge_ttc.decision):
     # "min_risk", the bin of least expected metric cost, or "argmax", the most probable one.
     decision: str = "min_risk"
     # τ fused over readouts (edge_ttc.runtime.smoother.tau_update): between readouts the true

@@ -12,7 +12,7 @@ Two small state machines, one per thread of the loop:
 - ``AlertPolicy`` (inference thread, every processed readout): while the object is present
   the smoother is updated with the network's softmaxes; when it is lost (or a new track
   begins) the smoother resets. An episode starts at τ <= ``tau_on_s`` with both confidences
-  (the posterior mass of the R bin and of the θ bin it sends, read by ``edge_ttc.decode``)
+  (the posterior mass of the R bin and of the θ bin it sends, read by ``edge_ttc.decision``)
   >= ``min_confidence``, ends at τ > ``tau_off_s`` or a confidence below
   ``min_confidence - confidence_hysteresis`` (no frame), or when the object
   is lost (one last ALERT flagged OBJECT_LOST). Inside an episode ALERTs go out at most
@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from edge_ttc.bins import R_EDGES_M, THETA_EDGES_DEG, bin_centres_r, bin_centres_theta
-from edge_ttc.decode import decide_one, r_cost, theta_cost
+from edge_ttc.decision import decide_one, r_cost, theta_cost
 from edge_ttc.profiles import AlertConfig
 from firmware_bridge.protocol import AlertFlags
 
@@ -97,7 +97,7 @@ class AlertPolicy:
         self.smoother = smoother
         self.min_gap_us = 1e6 / cfg.max_rate_hz
         self.xy = impact_table_mm()
-        # The bins go out as evaluation reads them (edge_ttc.decode), with their posterior
+        # The bins go out as evaluation reads them (edge_ttc.decision), with their posterior
         # mass as the confidence.
         self.min_risk = smoother.config.decision == "min_risk"
         self.r_cost, self.theta_cost = r_cost(R_EDGES_M), theta_cost(THETA_EDGES_DEG)

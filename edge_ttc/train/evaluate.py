@@ -6,7 +6,7 @@ For each recording folder: events -> ``filterbank.render`` (the runtime's kernel
 the Bayesian smoother (``runtime.smoother.smooth_sequence``, reset per recording) over the same
 readouts; and the classical looming baseline (``train.baseline``) over the same readouts.
 Bins are read from the softmaxes and posteriors by the profile's ``[smoother] decision``
-(``edge_ttc.decode``; the runtime reads its alerts' bins the same way); the report keeps the
+(``edge_ttc.decision``; the runtime reads its alerts' bins the same way); the report keeps the
 most-probable-bin figures beside them under ``argmax``.
 
 The report's top-level keys ``ttc_median_pct``, ``theta_err_deg``, ``r_err_mm``,
@@ -26,7 +26,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from edge_ttc import atomic
-from edge_ttc.decode import decide, r_cost, theta_cost
+from edge_ttc.decision import decide, r_cost, theta_cost
 from edge_ttc.errors import EdgeTTCError
 from edge_ttc.train import baseline as B
 from edge_ttc.train.metrics import (

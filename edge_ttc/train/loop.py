@@ -30,7 +30,7 @@ import torch
 from torch.nn import functional as F
 
 from edge_ttc import atomic
-from edge_ttc.decode import decide, r_cost, theta_cost
+from edge_ttc.decision import decide, r_cost, theta_cost
 from edge_ttc.errors import EdgeTTCError
 from edge_ttc.hashing import file_sha256
 from edge_ttc.train.checkpoint import save_checkpoint
@@ -220,7 +220,7 @@ def _to(device, *tensors):
 def validate(model: TTCNet, loader, cfg: TrainConfig, device, tau_unit_s: float,
              decision: str = "min_risk") -> dict:
     """Losses and the paper's metrics over the validation examples, the bins read by
-    ``decision`` as evaluation and the runtime read them (``edge_ttc.decode``)."""
+    ``decision`` as evaluation and the runtime read them (``edge_ttc.decision``)."""
     model.eval()
     sums, n = np.zeros(4), 0
     rows: dict[str, list[np.ndarray]] = {k: [] for k in

@@ -1,4 +1,4 @@
-"""The decision rule that reads bins from distributions (edge_ttc.decode): its costs are the
+"""The decision rule that reads bins from distributions (edge_ttc.decision): its costs are the
 report's metrics, it minimises their expectation, and the runtime kernel agrees with evaluation."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from edge_ttc.decode import decide, decide_one, r_cost, theta_cost
+from edge_ttc.decision import decide, decide_one, r_cost, theta_cost
 from edge_ttc.errors import ConfigError
 from edge_ttc.train.metrics import core_metrics
 
