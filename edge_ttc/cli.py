@@ -1,4 +1,5 @@
-"""`edge-ttc`: thin command line. Each subcommand lives in the module of its pipeline stage.
+"""`edge-ttc`: thin command line. Each subcommand lives in the package of its pipeline stage, in
+a module named ``cli_<command>.py`` (``edge_ttc/runtime/cli_run.py`` is ``edge-ttc run``).
 
 A subcommand module defines ``HELP`` (one line), ``configure(parser)`` (adds its arguments) and
 ``run(args) -> int`` (does the work, returns the exit status). Modules keep heavy imports inside
@@ -17,24 +18,24 @@ from edge_ttc.errors import USER_ERRORS
 
 # name -> module. Order is the order of --help: the pipeline's story, input to output.
 COMMANDS: dict[str, str] = {
-    "info": "edge_ttc.events.cli",
-    "simulate": "edge_ttc.sim.cli",
-    "show": "edge_ttc.sim.show",
+    "info": "edge_ttc.events.cli_info",
+    "simulate": "edge_ttc.sim.cli_simulate",
+    "show": "edge_ttc.sim.cli_show",
     "mocap": "edge_ttc.rig.cli_mocap",
     "calibrate": "edge_ttc.rig.cli_calibrate",
     "recording": "edge_ttc.rig.cli_recording",
-    "filterbank": "edge_ttc.filterbank.cli",
-    "dataset": "edge_ttc.dataset_cli",
+    "filterbank": "edge_ttc.filterbank.cli_filterbank",
+    "dataset": "edge_ttc.cli_dataset",
     "train": "edge_ttc.train.cli_train",
     "eval": "edge_ttc.train.cli_eval",
     "ablate": "edge_ttc.train.cli_ablate",
     "robustness": "edge_ttc.train.cli_robustness",
-    "export": "export.cli",
-    "run": "edge_ttc.runtime.cmd_run",
-    "profile": "edge_ttc.runtime.cmd_profile",
-    "demo": "edge_ttc.runtime.demo",
-    "listen": "firmware_bridge.cli",
-    "bench": "edge_ttc.bench",
+    "export": "export.cli_export",
+    "run": "edge_ttc.runtime.cli_run",
+    "profile": "edge_ttc.runtime.cli_profile",
+    "demo": "edge_ttc.runtime.cli_demo",
+    "listen": "firmware_bridge.cli_listen",
+    "bench": "edge_ttc.cli_bench",
 }
 
 

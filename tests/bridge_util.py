@@ -15,7 +15,7 @@ from typing import ClassVar
 
 from firmware_bridge import gen_header
 from firmware_bridge import protocol as proto
-from firmware_bridge.cli import record
+from firmware_bridge.cli_listen import record
 
 REPO = Path(__file__).resolve().parents[1]
 C_DIR = gen_header.HERE / "c"

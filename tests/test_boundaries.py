@@ -83,10 +83,10 @@ def test_the_blocker_blocks(tmp_path):
 
 DEMO = """
 import argparse, sys
-from edge_ttc.runtime import demo
+from edge_ttc.runtime import cli_demo
 parser = argparse.ArgumentParser()
-demo.configure(parser)
-sys.exit(demo.run(parser.parse_args([])))
+cli_demo.configure(parser)
+sys.exit(cli_demo.run(parser.parse_args([])))
 """
 
 

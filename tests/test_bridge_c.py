@@ -27,7 +27,7 @@ from bridge_util import (
 
 from edge_ttc.cli import main as _cli_main  # noqa: F401  (the CLI must import cleanly)
 from firmware_bridge import protocol as proto
-from firmware_bridge.cli import record
+from firmware_bridge.cli_listen import record
 from firmware_bridge.codec import cobs_encode, crc16, encode, hello, pack
 
 CCS = compilers()

@@ -40,7 +40,7 @@ def _body(rec: dict) -> dict:
 
 
 def _record_of(msg: proto.Message) -> dict:
-    from firmware_bridge.cli import record
+    from firmware_bridge.cli_listen import record
 
     return _body(record(msg))
 

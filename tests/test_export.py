@@ -326,7 +326,7 @@ def test_inference_bench_runs_every_case():
 
 
 def test_int8_refusal_names_every_metric_past_its_bound():
-    from export.cli import int8_refusal
+    from export.cli_export import int8_refusal
 
     fp32 = {"ttc_median_pct": 22.5, "theta_err_deg": 23.7, "r_err_mm": 20.3}
     near = {"ttc_median_pct": 24.0, "theta_err_deg": 24.0, "r_err_mm": 22.0}

@@ -416,7 +416,7 @@ def test_policy_sends_the_bins_evaluation_reads_with_their_posterior_mass():
 
 
 def test_the_profile_summary_flags_a_run_the_hypervisor_slowed():
-    from edge_ttc.runtime.cmd_profile import _steal_note
+    from edge_ttc.runtime.cli_profile import _steal_note
 
     assert _steal_note({"machine": {"cpu_steal_pct": 27.1}}).startswith(", CPU steal 27.1 % (high")
     assert _steal_note({"machine": {"cpu_steal_pct": 0.8}}) == ", CPU steal 0.8 %"
@@ -429,7 +429,7 @@ def _fake_reference(monkeypatch, calls: list, run: int):
     from types import SimpleNamespace
 
     import edge_ttc.sim as sim
-    from edge_ttc.runtime import cmd_profile
+    from edge_ttc.runtime import cli_profile
 
     def fake_profile_once(args, obj, folder, rate, repeat, out, title="", source_name=""):
         calls.append(out.name)
@@ -445,7 +445,7 @@ def _fake_reference(monkeypatch, calls: list, run: int):
         (out / "latency.json").write_text(json.dumps(r))
         return r
 
-    monkeypatch.setattr(cmd_profile, "profile_once", fake_profile_once)
+    monkeypatch.setattr(cli_profile, "profile_once", fake_profile_once)
     monkeypatch.setattr(sim, "simulate", lambda *a: SimpleNamespace(meta={"duration_us": 60_000}))
     monkeypatch.setattr(sim, "write_recording", lambda folder, res: folder)
 
@@ -455,7 +455,7 @@ def test_reference_only_reruns_one_profile_and_keeps_the_other_reports(monkeypat
     from argparse import Namespace
 
     from edge_ttc.errors import ConfigError
-    from edge_ttc.runtime.cmd_profile import reference
+    from edge_ttc.runtime.cli_profile import reference
 
     calls: list[str] = []
     _fake_reference(monkeypatch, calls, run=1)

@@ -17,7 +17,7 @@ import tempfile
 from pathlib import Path
 
 from edge_ttc.hashing import file_sha256
-from edge_ttc.runtime.cmd_run import add_common, loop_options
+from edge_ttc.runtime.cli_run import add_common, loop_options
 
 HELP = "benchmark the real-time loop on a recording: per-stage and end-to-end latency reports"
 

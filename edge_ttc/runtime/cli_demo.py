@@ -2,7 +2,7 @@
 
 It simulates one dart shot (no file needed), replays it at the sensor's clock through the
 bundled model, and sends the frames over a pseudo-terminal to a receiver in another process
-(the robot side: ``python -m edge_ttc.runtime.demo --receiver``, which decodes the frames and
+(the robot side: ``python -m edge_ttc.runtime.cli_demo --receiver``, which decodes the frames and
 prints each one as it arrives). Afterwards it prints the true impact next to the alerts and the
 latency summary.
 """
@@ -91,7 +91,7 @@ def _run(args, profile, runner, model_path, folder: Path):
     print("robot side (another process, decoding the serial frames as they arrive):", flush=True)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     frames = folder / "frames.jsonl"
-    recv = S.PtyReceiver([sys.executable, "-m", "edge_ttc.runtime.demo", "--receiver",
+    recv = S.PtyReceiver([sys.executable, "-m", "edge_ttc.runtime.cli_demo", "--receiver",
                           str(frames)], out=frames, capture=False, env=env)
     link = None
     try:
@@ -157,7 +157,7 @@ def receiver_main(json_path: str) -> int:
     """Decode frames from stdin (a pty master); print each as it arrives; JSON to a file."""
     import json
 
-    from firmware_bridge.cli import record
+    from firmware_bridge.cli_listen import record
     from firmware_bridge.codec import FrameDecoder
     from firmware_bridge.protocol import Alert, AlertFlags, Hello, Status
 
@@ -199,4 +199,4 @@ def receiver_main(json_path: str) -> int:
 if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "--receiver":
         sys.exit(receiver_main(sys.argv[2]))
-    sys.exit("usage: python -m edge_ttc.runtime.demo --receiver FRAMES.jsonl")
+    sys.exit("usage: python -m edge_ttc.runtime.cli_demo --receiver FRAMES.jsonl")
