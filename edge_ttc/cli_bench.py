@@ -1,5 +1,6 @@
-"""`edge-ttc bench NAME`: the project's benchmarks, each printing its figures (``--json``: one
-JSON object). Figures are ratios against a baseline measured in the same run where one exists.
+"""`edge-ttc bench NAME`: the project's benchmarks, all of them here (each module sits beside the
+code it measures), each printing its figures (``--json``: one JSON object). Figures are ratios
+against a baseline measured in the same run where one exists.
 
 A benchmark is a module with ``HELP``, ``configure(parser)`` and ``run(args) -> dict``; add one
 by adding a line to ``BENCHMARKS``.
@@ -20,6 +21,9 @@ BENCHMARKS: dict[str, str] = {
     "decode": "edge_ttc.events.bench",
     "filterbank": "edge_ttc.filterbank.bench",
     "inference": "export.bench",
+    "sim": "edge_ttc.sim.bench",
+    "dataset": "edge_ttc.bench_dataset",
+    "serial": "firmware_bridge.bench",
 }
 
 
@@ -44,7 +48,10 @@ def machine() -> dict:
 
 
 def run(args) -> int:
-    result = {"benchmark": args.benchmark, **args._bench(args), "machine": machine()}
+    figures = args._bench(args)
+    # a benchmark's own machine facts (the load it ran under) join the common ones
+    result = {"benchmark": args.benchmark, **figures,
+              "machine": {**machine(), **figures.get("machine", {})}}
     if args.json:
         print(json.dumps(result))
     else:

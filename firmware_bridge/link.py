@@ -20,7 +20,7 @@ Ports that pyserial opens from a URL without a POSIX descriptor (``loop://``, ``
 are written only by the writer thread, so ``send()`` stays non-blocking for them too.
 
 Timing for the runtime: ``link.last_send_ns`` is what the last ``send()`` cost (pack, encode,
-write or enqueue), ``link.stats.send_ns_max`` the worst so far; ``benchmarks/bench_serial.py``
+write or enqueue), ``link.stats.send_ns_max`` the worst so far; ``edge-ttc bench serial``
 measures the distribution on a pty.
 """
 

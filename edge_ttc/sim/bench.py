@@ -6,17 +6,15 @@ far-pixel skipping off (every pixel of each sub-step's region visited), so the f
 what that optimisation buys. Writing events.raw is timed separately (write_s), as the simulate
 command does it too.
 
-    .venv/bin/python benchmarks/bench_sim.py [--count 10] [--seed 1] [--baseline-count 3]
+    edge-ttc bench sim [--count 10] [--seed 1] [--baseline-count 3] [--json]
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -76,28 +74,21 @@ def _bench(obj: str, count: int, seed: int, baseline_count: int) -> dict:
     return out
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--count", type=int, default=10, help="recordings per object")
-    parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--baseline-count", type=int, default=3)
-    args = parser.parse_args(argv)
-    _one_core()
-    import numba
+HELP = "simulator speed on one core: seconds per dart shot and ball drop, against the targets"
 
-    report = {
-        "benchmark": "edge_ttc.sim",
-        "python": platform.python_version(),
-        "numba": numba.__version__,
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--count", type=int, default=10, help="recordings per object")
+    parser.add_argument("--seed", type=int, default=1, help="set seed (default 1)")
+    parser.add_argument("--baseline-count", type=int, default=3,
+                        help="recordings per object for the baseline (far-pixel skipping off)")
+
+
+def run(args: argparse.Namespace) -> dict:
+    _one_core()
+    return {
         "cpu": platform.processor() or platform.machine(),
         "cores_used": 1,
         "dart": _bench("dart", args.count, args.seed, args.baseline_count),
         "ball": _bench("ball", args.count, args.seed, args.baseline_count),
     }
-    json.dump(report, sys.stdout, indent=2)
-    print()
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

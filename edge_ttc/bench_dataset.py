@@ -12,8 +12,8 @@ Baseline, measured in the same run: the same recordings with no augmentation (ea
 rendered from the original events and compressed), so ``augmented_vs_plain`` says what the
 augmentation (split, parallax move, density correction) costs per example.
 
-    .venv/bin/python benchmarks/bench_dataset.py [--fraction 1.0] [--workers 1]
-        [--recordings DIR] [--keep DIR] [--seed 0]
+    edge-ttc bench dataset [--fraction 1.0] [--workers 1] [--recordings DIR] [--keep DIR]
+        [--seed 0] [--json]
 """
 
 from __future__ import annotations
@@ -24,7 +24,6 @@ import json
 import math
 import platform
 import resource
-import sys
 import tempfile
 import threading
 import time
@@ -117,17 +116,24 @@ def _build(recordings: Path, out: Path, cfg, fraction: float, workers: int) -> d
             "bytes": size}
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--fraction", type=float, default=1.0)
-    ap.add_argument("--workers", type=int, default=1)
+HELP = "dataset building on the dart reference: examples per second, bytes each, peak memory"
+
+
+def configure(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--fraction", type=float, default=1.0,
+                    help="share of the shards to build; the rest is extrapolated (default 1)")
+    ap.add_argument("--workers", type=int, default=1, help="dataset worker processes")
     ap.add_argument("--recordings", type=Path, help="36 dart recordings (default: simulate)")
     ap.add_argument("--keep", type=Path, help="build here and keep it (default: a temp dir)")
-    ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args(argv)
-    if not 0 < args.fraction <= 1:
-        ap.error("--fraction must be in (0, 1]")
+    ap.add_argument("--seed", type=int, default=0, help="dataset seed (default 0)")
+
+
+def run(args: argparse.Namespace) -> dict:
     from edge_ttc.dataset import DatasetConfig
+    from edge_ttc.errors import ConfigError
+
+    if not 0 < args.fraction <= 1:
+        raise ConfigError(f"--fraction must be in (0, 1], got {args.fraction}")
 
     with tempfile.TemporaryDirectory() as tmp:
         root = args.keep or Path(tmp)
@@ -178,8 +184,7 @@ def main(argv=None) -> int:
         else:
             out["full_reference"] = {"build_s": round(b["seconds"], 1),
                                      "disk_mb": round(b["bytes"] / 2**20, 1)}
-    print(json.dumps(out, indent=2))
-    return 0
+    return out
 
 
 def _cpus() -> int:
@@ -193,6 +198,3 @@ def _maxrss_mb() -> float:
     child_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     return max(self_kb, child_kb) / 1024
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,6 +1,6 @@
 """Encode + write time per ALERT on a pty, against raw os.write and pyserial; prints JSON.
 
-    python benchmarks/bench_serial.py [--count 3000] [--rate 1000] [--out FILE]
+    edge-ttc bench serial [--count 3000] [--rate 1000] [--out FILE] [--json]
 
 Every writer writes the same pty's slave; a reader in another process drains the master (a
 reader thread here would compete for the GIL) and reports the bytes it got, so every frame is
@@ -84,7 +84,7 @@ def _interleaved(fns: dict[str, Callable[[int], object]], n: int, rate: float
     return out
 
 
-def run(count: int, rate: float) -> dict:
+def measure(count: int, rate: float) -> dict:
     master, slave = os.openpty()
     path = os.ttyname(slave)
     tty.setraw(slave)  # as pyserial and the link do: no ONLCR turning 0x0A into 0x0D 0x0A
@@ -142,15 +142,26 @@ def run(count: int, rate: float) -> dict:
     }
 
 
-if __name__ == "__main__":
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+HELP = "encode + write time per ALERT on a pty, against raw os.write and pyserial"
+
+
+def configure(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--count", type=int, default=3000, help="ALERTs per writer")
     ap.add_argument("--rate", type=float, default=1000.0, help="sends per second; 0 = unpaced")
     ap.add_argument("--out", help="also write the JSON here")
-    a = ap.parse_args()
-    report = run(a.count, a.rate)
-    text = json.dumps(report, indent=2)
-    print(text)
-    if a.out:
-        with open(a.out, "w") as fh:
-            fh.write(text + "\n")
+
+
+def run(args: argparse.Namespace) -> dict:
+    """``edge-ttc bench serial``: :func:`measure` with the command line's figures."""
+    report = measure(args.count, args.rate)
+    if args.out:
+        with open(args.out, "w") as fh:
+            fh.write(json.dumps(report, indent=2) + "\n")
+    return report
+
+
+# `python -m firmware_bridge.bench`: the robot side's computer has firmware_bridge, not edge-ttc
+if __name__ == "__main__":
+    _ap = argparse.ArgumentParser(description=HELP)
+    configure(_ap)
+    print(json.dumps(run(_ap.parse_args()), indent=2))
