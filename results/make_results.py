@@ -4,9 +4,9 @@ the README's accuracy and latency tables (between its GENERATED markers).
     python results/make_results.py           # from the repository root: rewrite all three
     python results/make_results.py --check   # exit 1 if any of them is stale
 
-Sources, each written by a command: ``profiles/models/<profile>.eval.json`` (``edge-ttc eval``),
+Sources, each written by a command: ``results/<profile>/eval.json`` (``edge-ttc eval``),
 ``profiles/checkpoints/<profile>.metrics.json`` (``edge-ttc train``),
-``profiles/reports/<case>/latency.json`` (``edge-ttc profile --reference``), the ablation JSON
+``results/latency/<case>/latency.json`` (``edge-ttc profile --reference``), the ablation JSON
 (``edge-ttc ablate``) and ``results/commands.json`` (the commands shown beside them). No
 document holds a number typed by hand.
 """
@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # runs from a checkout without the package installed
     sys.path.insert(0, str(ROOT))
 PROFILES = ("dart", "ball")
-REPORTS = ROOT / "profiles" / "reports"
+REPORTS = ROOT / "results" / "latency"
 
 INTRO = [
     "# Results", "",
@@ -42,7 +42,7 @@ def _json(path: Path) -> dict:
 
 
 def _eval_path(profile: str) -> Path:
-    return ROOT / "profiles" / "models" / f"{profile}.eval.json"
+    return ROOT / "results" / profile / "eval.json"
 
 
 def _eval(profile: str) -> dict:
@@ -181,7 +181,9 @@ def file_date(path: Path) -> str:
     try:
         dirty = subprocess.run(["git", "status", "--porcelain", "--", str(rel)], cwd=ROOT,
                                capture_output=True, text=True, check=True).stdout.strip()
-        day = subprocess.run(["git", "log", "-1", "--format=%cs", "--", str(rel)], cwd=ROOT,
+        # --follow with A/M only: a report's day is when it was written, not when it moved
+        day = subprocess.run(["git", "log", "-1", "--follow", "--diff-filter=AM", "--format=%cs",
+                              "--", str(rel)], cwd=ROOT,
                              capture_output=True, text=True, check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         dirty, day = "no git", ""
@@ -229,7 +231,7 @@ def accuracy_block() -> list[str]:
             f"{bl['theta_err_deg']:.2f} | {bl['r_err_mm']:.2f} |",
         ]
     sets = ", ".join(f"{r['n_recordings']} {p} recordings" for p, r in reps.items())
-    dates = ", ".join(f"`profiles/models/{p}.eval.json` of {file_date(_eval_path(p))}"
+    dates = ", ".join(f"`results/{p}/eval.json` of {file_date(_eval_path(p))}"
                       for p in PROFILES)
     trained = ", ".join(
         f"{p} {len(t['epochs'])} epochs in {t['epochs'][-1]['elapsed_s'] / 60:.0f} min"
@@ -263,7 +265,7 @@ def latency_block() -> list[str]:
         "uniform background events, frames to a pty read by `edge-ttc listen` in another "
         f"process; run {when} UTC on {' / '.join(machines)}, a shared VM (hypervisor steal "
         f"{min(steal):g}–{max(steal):g} %). `normal`: `--set latency.rt_priority=0`. "
-        "Every case: [profiles/reports/](profiles/reports/README.md); stage by stage: "
+        "Every case: [results/latency/](results/latency/README.md); stage by stage: "
         "[docs/benchmarks.md](docs/benchmarks.md)."), "", *rows]
 
 
@@ -320,7 +322,7 @@ def model_facts_block() -> list[str]:
         rows["smoother"].append(f"forgetting {sm.forgetting:g}, likelihood power "
                                 f"{sm.likelihood_power:g}, `{sm.decision}` "
                                 f"(`profiles/{p}.toml`)")
-        rows["evaluation"].append(f"[`{p}.eval.json`]({p}.eval.json)")
+        rows["evaluation"].append(f"[`results/{p}/eval.json`](../../results/{p}/eval.json)")
     out = ["| | " + " | ".join(rows[""]) + " |", "|---|" + "---|" * len(PROFILES)]
     out += [f"| {name} | " + " | ".join(v) + " |" for name, v in rows.items() if name]
     return out

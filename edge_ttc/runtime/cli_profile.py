@@ -1,7 +1,7 @@
 """`edge-ttc profile`: the loop as a benchmark; latency.json, latency.md, latency.png.
 
     edge-ttc profile --source rec/dart_00000 --realtime --rate-mev-s 5 --repeat 20 --out rep/
-    edge-ttc profile --reference            # regenerates profiles/reports/ (all reference cases)
+    edge-ttc profile --reference            # regenerates results/latency/ (all reference cases)
 
 Frames go to a pseudo-terminal read by `edge-ttc listen` in another process (the robot side),
 so the send stage is a real non-blocking write and the report says what the receiver got.
@@ -47,7 +47,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "path")
     parser.add_argument("--seed", type=int, default=0, help="background event seed")
     parser.add_argument("--reference", action="store_true",
-                        help="regenerate the reference reports (profiles/reports/, or --out): "
+                        help="regenerate the reference reports (results/latency/, or --out): "
                              "simulated dart at 1, 5, 20 Mev/s and ball at 20 Mev/s, paced "
                              "(--model may contain {profile}, e.g. models/{profile}.onnx)")
     parser.add_argument("--only", choices=sorted({c[0] for c in REFERENCE_CASES}),
@@ -176,7 +176,9 @@ def reference(args: argparse.Namespace) -> int:
     from edge_ttc.profiles import load_profile
     from edge_ttc.sim import SimConfig, simulate, with_noise, write_recording
 
-    out = Path(args.out) if args.out else Path(load_profile("dart").source).parent / "reports"
+    # beside the profiles: the source tree's results/ (an installed share/edge-ttc/results/)
+    out = Path(args.out) if args.out else (
+        Path(load_profile("dart").source).parent.parent / "results" / "latency")
     args.realtime = True
     todo = [c for c in REFERENCE_CASES if args.only in (None, c[0])]
     kept = {name: _kept_report(out, name) for name in _case_names(set(REFERENCE_CASES) - set(todo))}
