@@ -48,7 +48,9 @@ def test_info_and_show_take_a_recording_folder_or_file(dart_recording, tmp_path,
         assert '"events":' in capsys.readouterr().out
     pytest.importorskip("matplotlib")
     for i, spelling in enumerate((["--source", str(events)], [str(dart_recording)])):
-        assert main(["show", *spelling, "--out", str(tmp_path / f"{i}.png"), "--frames", "2"]) == 0
+        # one frame too: the bottom row's two panels need two columns
+        assert main(["show", *spelling, "--out", str(tmp_path / f"{i}.png"), "--frames",
+                     str(i + 1)]) == 0
         assert (tmp_path / f"{i}.png").is_file()
     capsys.readouterr()
 

@@ -65,7 +65,7 @@ def draw_recording(folder: Path, out: Path, n_frames: int = 6,
     imp = meta["impact"]
     times = frame_times(meta, n_frames)
 
-    cols = min(n_frames, 4)
+    cols = max(min(n_frames, 4), 2)  # the bottom row holds the polar panel and the timeline
     rows = math.ceil(n_frames / cols) + 1
     fig = plt.figure(figsize=(4.2 * cols, 3.4 * rows), constrained_layout=True)
     grid = fig.add_gridspec(rows, cols)
