@@ -179,7 +179,8 @@ def _replace(obj: Any, changes: dict[str, Any], names: list[str]) -> Any:
 
 
 def help_lines(cfg: Any, root: str, internal: Sequence[str] = ()) -> list[str]:
-    """``KEY=VALUE`` for every key of ``cfg`` with its current value, as ``--set`` spells it."""
+    """``SECTION.KEY=VALUE`` for every key of ``cfg`` with its current value, as ``--set``
+    spells it."""
     lines = []
     for key in keys(type(cfg), root, internal).values():
         value = cfg

@@ -29,7 +29,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "from the [randomise] ranges (randomise.* keys; docs/simulator.md); "
                              "every drawn value is written to its recording.json")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        metavar="KEY=VALUE",
+                        metavar="SECTION.KEY=VALUE",
                         help="override a simulator knob, e.g. dvs.threshold_on=0.3 "
                              "(repeatable; `--set help` lists every key with its default; "
                              "the meaning of each is in edge_ttc/sim/config.py)")

@@ -27,7 +27,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--preset", help="training preset (default: the profile's)")
     parser.add_argument("--quick", action="store_true", help="the CI training preset")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        metavar="KEY=VALUE", help="training override, as for edge-ttc train")
+                        metavar="SECTION.KEY=VALUE",
+                        help="training override, as for edge-ttc train")
     parser.add_argument("--variants", default=",".join(("full", "no_filterbank",
                                                         "no_augmentation")),
                         help="comma-separated subset of full,no_filterbank,no_augmentation")
