@@ -73,7 +73,7 @@ def test_bins477_through_overrides(recording, tmp_path):
 
 
 @pytest.mark.parametrize("argv, words", [
-    (["--set", "filterbank.bogus=1"], ["unknown key 'bogus'"]),
+    (["--set", "filterbank.bogus=1"], ["--set filterbank.bogus: unknown key"]),
     (["--profile", "ball", "--set", "sensor.width=1280", "--set", "sensor.height=720"],
      ["640x480 recording", "1280x720"]),
     ([], ["nothing to write"]),
