@@ -187,11 +187,11 @@ def test_bad_input_is_one_line_at_the_cli(tmp_path, capsys, recordings):
     assert cli(["dataset", "--profile", "dart", "--recordings", str(recordings),
                 "--out", str(tmp_path / "d"), "--augment", "1", "--seed", "0",
                 "--set", "bogus=1"]) == 2
-    assert "unknown dataset key 'bogus'" in capsys.readouterr().err
+    assert "--set bogus: unknown key" in capsys.readouterr().err
     assert cli(["dataset", "--profile", "ball", "--recordings", str(recordings),
                 "--out", str(tmp_path / "d"), "--augment", "1", "--seed", "0",
                 "--set", "readout_stride=1.5"]) == 2
-    assert "is not an integer" in capsys.readouterr().err
+    assert "--set dataset.readout_stride=1.5: expected an integer" in capsys.readouterr().err
     with pytest.raises(DatasetError, match="not a dataset folder"):
         open_dataset(tmp_path)
 
