@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from edge_ttc import __version__
+from edge_ttc import __version__, atomic
 from edge_ttc.bins import R_EDGES_M, THETA_EDGES_DEG
 from edge_ttc.errors import EdgeTTCError
 from edge_ttc.events import EVENT_DTYPE
@@ -384,9 +384,7 @@ def repair_first_event(folder: str | os.PathLike) -> tuple[int | None, int | Non
                                meta["t_near_us"])]
     meta["t_first_event_us"] = int(obj["t"].min()) if obj.size else None
     meta["events"]["object_events"] = int(obj.size)
-    tmp = folder / "recording.json.tmp"
-    tmp.write_text(json.dumps(meta, indent=2) + "\n")
-    os.replace(tmp, folder / "recording.json")
+    atomic.write_json(folder / "recording.json", meta)
     return old, meta["t_first_event_us"]
 
 
@@ -478,6 +476,22 @@ def load_recording(folder: str | os.PathLike) -> tuple[dict, np.ndarray, np.ndar
     if data.shape[1] != 4:
         raise SimulationError(f"{folder / 'trajectory.csv'}: expected 4 columns t_us,x_m,y_m,z_m")
     return meta, data[:, 0], data[:, 1:]
+
+
+def recording_folder(path: str | os.PathLike) -> Path:
+    """The recording folder ``path`` names: the folder itself, or the folder of a file inside
+    it (``events.raw``, ``recording.json``), so a command takes either."""
+    p = Path(path)
+    expected = ("expected a recording folder (recording.json, trajectory.csv, events.raw) or "
+                "a file inside one")
+    if not p.exists():
+        raise SimulationError(f"{p}: no such file or folder; {expected}")
+    if p.is_file():
+        if not (p.parent / "recording.json").is_file():
+            raise SimulationError(f"{p}: a file with no recording.json beside it (no ground "
+                                  f"truth); {expected}")
+        return p.parent
+    return p
 
 
 def recording_name(kind: str, index: int) -> str:

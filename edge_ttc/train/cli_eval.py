@@ -16,14 +16,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", help="checkpoint (.pt) or ONNX model (default: the profile's "
                                         "bundled model)")
     parser.add_argument("--recordings", required=True,
-                        help="a recording folder or a folder of them")
+                        help="a recording folder (or its events.raw), or a folder of them")
     parser.add_argument("--profile", help="profile name or TOML (default: the model's own)")
     parser.add_argument("--report", required=True, help="JSON report to write")
     parser.add_argument("--plots", help="folder for the figures (PNG)")
     parser.add_argument("--batch", type=int, default=64, help="readouts per model call")
-    parser.add_argument("--smoother", action="append", default=[], metavar="KEY=VALUE",
-                        help="override the profile's [smoother], e.g. forgetting=0.2 "
-                             "(repeatable)")
+    parser.add_argument("--smoother", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                        help="override the profile's [smoother], e.g. smoother.forgetting=0.2 "
+                             "(repeatable; read as --set is; the section may be left out)")
     parser.add_argument("--fit-smoother", action="store_true",
                         help="grid-search the smoother's forgetting and likelihood power on "
                              "these recordings and report with the best (development "

@@ -1,5 +1,6 @@
-"""`edge-ttc bench NAME`: the project's benchmarks, each printing its figures (``--json``: one
-JSON object). Figures are ratios against a baseline measured in the same run where one exists.
+"""`edge-ttc bench NAME`: the project's benchmarks, all of them here (each module sits beside the
+code it measures), each printing its figures (``--json``: one JSON object). Figures are ratios
+against a baseline measured in the same run where one exists.
 
 A benchmark is a module with ``HELP``, ``configure(parser)`` and ``run(args) -> dict``; add one
 by adding a line to ``BENCHMARKS``.
@@ -20,6 +21,9 @@ BENCHMARKS: dict[str, str] = {
     "decode": "edge_ttc.events.bench",
     "filterbank": "edge_ttc.filterbank.bench",
     "inference": "export.bench",
+    "sim": "edge_ttc.sim.bench",
+    "dataset": "edge_ttc.bench_dataset",
+    "serial": "firmware_bridge.bench",
 }
 
 
@@ -52,7 +56,9 @@ def run(args) -> int:
     figures = args._bench(args)
     phase = {"cpu_probe_s": probe, "cpu_steal_pct": steal_pct(ticks, cpu_times()),
              "cpu_probe_after_s": cpu_probe_s()}
-    result = {"benchmark": args.benchmark, **figures, "machine": {**machine(), **phase}}
+    # a benchmark's own machine facts (the load it ran under) join the common ones
+    result = {"benchmark": args.benchmark, **figures,
+              "machine": {**machine(), **phase, **figures.get("machine", {})}}
     if args.json:
         print(json.dumps(result))
     else:

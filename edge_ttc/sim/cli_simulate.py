@@ -12,7 +12,8 @@ HELP = "simulate ball drops or dart shots as DVS recordings with exact ground tr
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--object", choices=("ball", "dart"), required=True)
+    parser.add_argument("--object", choices=("ball", "dart"), required=True,
+                        help="what to simulate: ball drops or dart shots")
     parser.add_argument("--count", type=int, required=True, help="recordings to simulate")
     parser.add_argument("--seed", type=int, required=True,
                         help="set seed: recording i gets a seed derived from (seed, i)")
@@ -28,7 +29,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "from the [randomise] ranges (randomise.* keys; docs/simulator.md); "
                              "every drawn value is written to its recording.json")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
-                        metavar="KEY=VALUE",
+                        metavar="SECTION.KEY=VALUE",
                         help="override a simulator knob, e.g. dvs.threshold_on=0.3 "
                              "(repeatable; `--set help` lists every key with its default; "
                              "the meaning of each is in edge_ttc/sim/config.py)")
@@ -54,15 +55,13 @@ def _progress(start: float):
 
 
 def run(args) -> int:
-    from edge_ttc.sim.config import SimConfig, apply_overrides, known_keys, with_noise
+    from edge_ttc.overrides import help_lines, wants_help
+    from edge_ttc.sim.config import ROOT, SimConfig, apply_overrides, with_noise
     from edge_ttc.sim.recording import simulate_set
 
-    if any(o.strip() in ("help", "help=1") for o in args.overrides):
+    if wants_help(args.overrides):
         # every knob with the value this --object and --noise would use
-        cfg = with_noise(SimConfig(object=args.object), args.noise).to_dict()
-        for key in known_keys():
-            head, _, name = key.rpartition(".")
-            print(f"{key}={cfg[head][name] if head else cfg[name]}")
+        print("\n".join(help_lines(with_noise(SimConfig(object=args.object), args.noise), ROOT)))
         return 0
     if args.count < 1:
         raise ConfigError(f"--count must be >= 1, got {args.count}")
@@ -72,7 +71,7 @@ def run(args) -> int:
     cfg = apply_overrides(cfg, (["randomise.enabled=true"] if args.randomise else [])
                           + list(args.overrides))
     if cfg.object != args.object:
-        raise ConfigError("--set object=... conflicts with --object; use --object")
+        raise ConfigError("--set sim.object=... conflicts with --object; use --object")
     start = time.perf_counter()
     index = simulate_set(cfg, args.count, args.seed, args.out, workers=args.workers,
                          progress=_progress(start))
