@@ -35,6 +35,9 @@ from edge_ttc.typed import parse_override as parse_override  # the `--set` synta
 REPRESENTATIONS = ("exp", "bins477")
 TAU_FILTERS = ("none", "kalman")
 CHANNEL_ORDERS = ("polarity-major",)
+MAX_TIMING_SLOTS = 1 << 22  # 4 M steps (70 min at 1 kHz): 0.5 GB of timing rows at most
+MAX_TIME_JUMP_US = 3_600_000_000  # an hour
+MAX_THREADS = 256  # onnxruntime intra-op threads
 MAX_LAZY_GROWTH = 60  # e^60 ≈ 1e26: event weights within one readout window stay in float32
 BLOCK = 4  # the filter state groups 4 neighbouring pixels of a row (see filterbank.kernel)
 
@@ -150,8 +153,8 @@ class ModelSection:
     threads: int = 1  # onnxruntime intra-op threads: 1 leaves the other core to the filterbank
 
     def __post_init__(self) -> None:
-        if self.threads < 1:
-            raise ConfigError(f"[model] threads must be >= 1, got {self.threads}")
+        if not 1 <= self.threads <= MAX_THREADS:
+            raise ConfigError(f"[model] threads must be in 1..{MAX_THREADS}, got {self.threads}")
 
 
 @dataclass(frozen=True)
@@ -285,6 +288,10 @@ class LatencyConfig:
     affinity: tuple[int, ...] = ()
     rt_priority: int = 0  # > 0: SCHED_FIFO at this priority for the loop threads (Linux, root)
     timing_slots: int = 1 << 18  # steps whose stage timings are kept (a ring)
+    # A jump of the sensor clock this far forward (or back) is a time discontinuity: the
+    # filterbank, smoother and alert policy start again at the new time, in O(1), instead of
+    # stepping through every empty readout in between (runtime.loop).
+    max_time_jump_us: int = 1_000_000
 
     def __post_init__(self) -> None:
         if self.budget_us <= 0:
@@ -298,8 +305,12 @@ class LatencyConfig:
                               f"{list(self.affinity)}")
         if not 0 <= self.rt_priority <= 99:
             raise ConfigError(f"[latency] rt_priority must be in 0..99, got {self.rt_priority}")
-        if self.timing_slots < 1024:
-            raise ConfigError(f"[latency] timing_slots must be >= 1024, got {self.timing_slots}")
+        if not 1024 <= self.timing_slots <= MAX_TIMING_SLOTS:
+            raise ConfigError(f"[latency] timing_slots must be in 1024..{MAX_TIMING_SLOTS} "
+                              f"(a ring of 120 bytes per step), got {self.timing_slots}")
+        if not 0 < self.max_time_jump_us <= MAX_TIME_JUMP_US:
+            raise ConfigError(f"[latency] max_time_jump_us must be in 1..{MAX_TIME_JUMP_US}, "
+                              f"got {self.max_time_jump_us}")
 
 
 @dataclass(frozen=True)
@@ -321,6 +332,9 @@ class Profile:
         fb, d = self.filterbank, self.filterbank.downscale
         x0, y0, w, h = fb.crop
         dw, dh = self.sensor.width // d, self.sensor.height // d
+        if self.latency.max_time_jump_us < fb.readout_period_us:
+            raise ConfigError(f"[latency] max_time_jump_us ({self.latency.max_time_jump_us}) "
+                              f"must be >= readout_period_us ({fb.readout_period_us})")
         if x0 + w > dw or y0 + h > dh:
             raise ConfigError(
                 f"[filterbank] crop {list(fb.crop)} does not fit the {dw}x{dh} downscaled "
@@ -332,6 +346,24 @@ class Profile:
         out = {f.name: plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
         out.pop("source")
         return out
+
+
+def check_geometry(profile: Profile, width: int, height: int, source) -> None:
+    """Refuse a recording made by another sensor than the profile's: its crop would be
+    wrong. Every command that maps pixels into the filterbank asks this (one policy)."""
+    from edge_ttc.events.reader import UNSTATED_GEOMETRY
+
+    s = profile.sensor
+    if (int(width), int(height)) == UNSTATED_GEOMETRY:
+        raise ConfigError(f"{source}: the file states no sensor geometry, and mapping its "
+                          f"pixels needs one; pass --geometry WIDTHxHEIGHT "
+                          f"({s.width}x{s.height} for profile {profile.name!r})")
+    if (int(width), int(height)) != (s.width, s.height):
+        raise ConfigError(
+            f"{source}: a {width}x{height} recording, but profile {profile.name!r} is for a "
+            f"{s.width}x{s.height} sensor (its crop would be wrong); use a profile for this "
+            "geometry or --set sensor.width=... --set sensor.height=... --set filterbank.crop=..."
+        )
 
 
 # Keys of Profile that are plain values, not sections; and those no file may set.

@@ -20,19 +20,21 @@ def ref_evt3(words, width=W, height=H):
     """EVT 3.0 as the module docstring states it, one word at a time."""
     ev, trig = [], []
     c = dict.fromkeys(("out_of_geometry", "corrupt_words", "words_before_time_high",
-                       "time_wraps", "skipped_words"), 0)
+                       "time_wraps", "skipped_words", "time_steps_back"), 0)
     has_time, base, high, low, y, bx, pol = False, 0, 0, 0, 0, 0, 0
     for w in map(int, words):
         k, t = w >> 12, base + (high << 12) + low
         if not has_time and k != 0x8:
             c["words_before_time_high"] += 1
             continue
-        has_time = True
         if k == 0x8:
-            if high - (w & 0xFFF) >= 2048:
+            if has_time and high - (w & 0xFFF) >= 2048:
                 base += 1 << 24
                 c["time_wraps"] += 1
-            high = w & 0xFFF
+            elif has_time and (w & 0xFFF) - high > 2048:  # a step back across the wrap
+                base -= 1 << 24
+                c["time_steps_back"] += 1
+            has_time, high = True, w & 0xFFF
         elif k == 0x6:
             low = w & 0xFFF
         elif k == 0x0:
@@ -67,7 +69,7 @@ def ref_evt21(words, width=W, height=H, legacy=False):
     """EVT 2.1 as the module docstring states it, one word at a time."""
     ev, trig = [], []
     c = dict.fromkeys(("out_of_geometry", "corrupt_words", "words_before_time_high",
-                       "time_wraps", "skipped_words"), 0)
+                       "time_wraps", "skipped_words", "time_steps_back"), 0)
     has_time, base, high = False, 0, 0
     for w in map(int, words):
         if legacy:

@@ -98,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
             from edge_ttc.events.example import write_example
 
             path = str(write_example(Path(tmp) / "example.raw"))
+        elif (Path(path) / "events.raw").is_file():  # a recording folder, as `run` takes
+            path = str(Path(path) / "events.raw")
         summary = summarize(path, args.geometry)
     for message in summary["warnings"]:
         print(f"edge-ttc info: warning: {message}", file=sys.stderr)

@@ -4,7 +4,8 @@
 
 - CD_OFF (0x0) / CD_ON (0x1): y bits 0..10, x bits 11..21, the low 6 bits of time in 22..27;
 - TIME_HIGH (0x8): bits 0..27 are time >> 6. Time is 34 bits; a TIME_HIGH that drops by half
-  the range or more is a wrap and adds 2**34 µs;
+  the range or more is a wrap and adds 2**34 µs; one that rises by more than half the range is
+  a step back across the wrap (``time_steps_back``, as in ``evt3``);
 - EXT_TRIGGER (0xA): value bit 0, channel id bits 8..12, low time bits 22..27;
 - IMU (0xD), OTHERS (0xE), CONTINUED (0xF) are skipped; other types are corrupt (skipped, counted).
 
@@ -117,6 +118,9 @@ def decode_words(words, start, out, n_out, trig, n_trig, state, counters):
                 if has_time == 1 and time_high - high >= TIME_HIGH_WRAP_DROP:
                     time_base += 1 << 34
                     counters[3] += 1
+                elif has_time == 1 and high - time_high > TIME_HIGH_WRAP_DROP:
+                    time_base -= 1 << 34  # a step back across the wrap (see evt3)
+                    counters[5] += 1
                 has_time = 1
                 time_high = high
                 hi = time_base + (time_high << 6)

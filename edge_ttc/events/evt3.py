@@ -8,6 +8,12 @@ any chunk boundary. Semantics follow OpenEB (Prophesee's reference decoder):
   TIME_LOW smaller than the previous one is a small step back in time (real sensors do this),
   not a wrap.
 - The 24-bit time wraps: a TIME_HIGH that drops by half the range or more adds 2**24 µs.
+  One that *rises* by more than half the range is read the same way round, as a step back
+  across the wrap (counted, ``time_steps_back``): OpenEB takes it as a 8-16 s jump forward,
+  so one corrupt TIME_HIGH (0x8FFF) and the true one after it moved the clock 16.8 s on for
+  good; read modulo the range, a corrupt word and its successor add up to no jump at all.
+  (The writer bridges gaps in steps of 8, far below half the range.) Times may go below 0
+  for the words after a corrupt one at the very start of a stream.
 - Words before the first TIME_HIGH carry no usable time and are dropped (and counted).
 - ADDR_Y (0x0) sets y; ADDR_X (0x2) emits one event; VECT_BASE_X (0x3) sets x and polarity for
   VECT_12 (0x4) / VECT_8 (0x5), whose set bits emit events at base+i; each advances the base by
@@ -30,9 +36,9 @@ S_HAS_TIME, S_TIME_HIGH, S_TIME_BASE, S_TIME_LOW, S_Y, S_BASE_X, S_POL, S_WIDTH,
 STATE_SIZE = 9
 
 # counter slots
-C_OUT_OF_GEOMETRY, C_CORRUPT, C_BEFORE_TIME, C_WRAPS, C_SKIPPED = range(5)
+C_OUT_OF_GEOMETRY, C_CORRUPT, C_BEFORE_TIME, C_WRAPS, C_SKIPPED, C_BACK = range(6)
 COUNTER_NAMES = ("out_of_geometry", "corrupt_words", "words_before_time_high", "time_wraps",
-                 "skipped_words")
+                 "skipped_words", "time_steps_back")
 
 MAX_EVENTS_PER_WORD = 12
 TIME_HIGH_WRAP_DROP = 2048  # half of the 12-bit TIME_HIGH range
@@ -107,6 +113,7 @@ def _run(words, i, end, out, n_out, state, counters, checked):
     dropped = 0
     skipped = 0
     wraps = 0
+    back = 0
     while i < end:
         w = np.int64(words[np.uint64(i)])
         kind = w >> 12
@@ -132,6 +139,9 @@ def _run(words, i, end, out, n_out, state, counters, checked):
             if time_high - high >= TIME_HIGH_WRAP_DROP:
                 t_high += 1 << 24
                 wraps += 1
+            elif high - time_high > TIME_HIGH_WRAP_DROP:  # a step back across the wrap
+                t_high -= 1 << 24
+                back += 1
             t_high += (high - time_high) << 12
             time_high = high
             t = t_high + time_low
@@ -159,6 +169,7 @@ def _run(words, i, end, out, n_out, state, counters, checked):
     counters[C_OUT_OF_GEOMETRY] += dropped
     counters[C_SKIPPED] += skipped
     counters[C_WRAPS] += wraps
+    counters[C_BACK] += back
     return i, n_out, True
 
 
@@ -192,7 +203,11 @@ def decode_words(words, start, out, n_out, trig, n_trig, state, counters):
         while i < n and (words[i] >> 12) != 0x8:
             counters[C_BEFORE_TIME] += 1
             i += 1
-        state[S_HAS_TIME] = i < n
+        if i < n:  # the first TIME_HIGH sets the time: no wrap to judge against
+            state[S_HAS_TIME] = 1
+            state[S_TIME_HIGH] = words[i] & 0xFFF
+            state[S_TIME_BASE] = 0
+            i += 1
     while i < n:
         # Words that surely fit the outputs are decoded without a capacity check each.
         m = min(n - i, (cap - n_out) // MAX_EVENTS_PER_WORD, trig_cap - n_trig)

@@ -85,6 +85,9 @@ def _check_path(path: str | os.PathLike) -> Path:
     return p
 
 
+UNSTATED_GEOMETRY = (1 << 14, 1 << 14)  # a DAT file's address range, when it states no size
+
+
 def _resolve_geometry(path: Path, stated: tuple[int, int] | None, given: Geometry, hint: str):
     explicit = _as_geometry(given)
     if stated and explicit and stated != explicit:
@@ -130,9 +133,14 @@ def open_recording(path: str | os.PathLike, geometry: Geometry = None) -> Record
         _check_dat_record(p, head, header.body_offset)
     else:
         raise EventFormatError(f"{p}: header has no '% evt' or '% format' line: unknown encoding")
-    (width, height), source = _resolve_geometry(
-        p, header_geometry(header), geometry, "header states no geometry"
-    )
+    if fmt == "dat" and not header_geometry(header) and not _as_geometry(geometry):
+        # N-CARS and other DAT sets state no geometry, and their events need none to be read:
+        # the 14-bit address range stands in; commands that map pixels ask for --geometry.
+        (width, height), source = UNSTATED_GEOMETRY, "unstated"
+    else:
+        (width, height), source = _resolve_geometry(
+            p, header_geometry(header), geometry, "header states no geometry"
+        )
     return RecordingInfo(str(p), fmt, width, height, header.as_dict(), body, size, source,
                          endianness)
 
@@ -189,7 +197,7 @@ class StreamDecoder:
             self._state = evt21.new_state(width, height, self._legacy)
         else:
             self._state = {"evt3": evt3, "evt2": evt2, "dat": dat}[fmt].new_state(width, height)
-        self._counters = np.zeros(5, dtype=np.int64)
+        self._counters = np.zeros(len(evt3.COUNTER_NAMES), dtype=np.int64)
         self._carry = b""
         self._out = np.empty(0, EVENT_DTYPE)  # reused when feed(copy=False)
         self._trig = np.empty(TRIGGER_BLOCK, TRIGGER_DTYPE)
@@ -302,6 +310,13 @@ def warn_counters(source: str, counters: dict[str, int]) -> None:
     if counters.get("out_of_geometry"):
         warnings.warn(
             f"{source}: dropped {counters['out_of_geometry']} event(s) outside the sensor geometry",
+            EventFormatWarning,
+            stacklevel=3,
+        )
+    if counters.get("time_steps_back"):
+        warnings.warn(
+            f"{source}: {counters['time_steps_back']} TIME_HIGH word(s) stepped back across the "
+            "time wrap (a corrupt word and the one after it); the clock was kept",
             EventFormatWarning,
             stacklevel=3,
         )

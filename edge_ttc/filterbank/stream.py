@@ -28,6 +28,7 @@ from edge_ttc.profiles import Profile, load_profile
 
 LAYOUTS = ("chw", "patch4")
 R_STEP = K.R_STEP
+STARTED = K.STARTED
 perf_counter_ns = time.perf_counter_ns
 TIMING_SLOTS = 1 << 14  # readout timings kept (a ring): about 16 s at 1 kHz
 
@@ -111,6 +112,30 @@ class FilterBank:
         self._cur[:] = 0
         self._queue = []
         self.n_timed = 0
+
+    def jump_to(self, t_us: int) -> int:
+        """Move the open window to the one holding ``t_us`` without passing the boundaries in
+        between one by one (a time discontinuity: the sensor clock jumped). Forward, every
+        filter decays in closed form, ``y <- α^Δ·y``: what the empty readouts in between would
+        have left, up to rounding (the memoryless bins477 state is cleared). Backward, the
+        state is cleared and the filterbank starts again at ``t_us``. The counters are kept.
+        Returns the new window's boundary in µs."""
+        fb = self.profile.filterbank
+        k, step, cur = fb.steps_per_readout, fb.step_us, self._cur
+        r_new = (int(t_us) // step // k + 1) * k - 1
+        start = r_new - k  # the last step before the new window
+        if self.started and r_new > int(cur[R_STEP]) and not fb.bins_us:
+            c, h, w = fb.shape
+            state = self._S.reshape(h, w // K.BLOCK, c, K.BLOCK)
+            decay = np.exp(self._la * (start - self._ref)).astype(np.float32)
+            state *= decay[None, None, :, None]
+            state[np.abs(state) < K.FLUSH] = 0
+        else:
+            self._S[:] = 0
+        self._ref[:] = start
+        cur[R_STEP], cur[STARTED] = r_new, 1
+        cur[K.PENDING] = cur[K.ST0] = cur[K.ST1] = cur[K.SEEN] = 0
+        return (r_new + 1) * step
 
     # -- inspection ----------------------------------------------------------------------------
     @property

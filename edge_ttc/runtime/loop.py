@@ -167,6 +167,8 @@ class Loop:
         self.shed_stale = 0
         self.shed_replaced = 0
         self.late = 0
+        self.jumps_forward = self.jumps_back = 0  # time discontinuities (see _discontinuity)
+        self.skipped_us = 0  # sensor time the discontinuities jumped over (signed)
         self.last_trouble_step = -(1 << 40)
         self.status_interval_ns = int(1e9 / profile.serial.status_hz) \
             if profile.serial.status_hz > 0 else 0
@@ -260,7 +262,11 @@ class Loop:
             self.end_reason = "empty source"
             return
         read_ahead = getattr(src, "read_ahead", None) if paced else None
+        jump_us = self.profile.latency.max_time_jump_us
+        floored = hasattr(src, "floor_us")  # sources without it never stop at a jump back
         b = (t_first // P + 1) * P
+        if floored:
+            src.floor_us = b - P - jump_us
         s0, wall0, speed = t_first, clock(), self.opts.speed
         ns_per_us = 1000.0 / speed
         t_stop = t_first + int(self.opts.max_seconds * 1e6) if self.opts.max_seconds else None
@@ -296,7 +302,7 @@ class Loop:
                     done = clock() if paced or live else step_start
                     self._boundary(b, step, k, done, False, acc_src, acc_ing, early_ns,
                                    fb.events_in_crop - n_in_last)
-                    self.sensor_span_us = b - t_first
+                    self.sensor_span_us = b - t_first - self.skipped_us
                 self.end_reason = self.end_reason or "end of source"
                 return
             if upto < b:
@@ -336,6 +342,8 @@ class Loop:
                 stale = src.buffered_until() >= b + P and clock() - complete > budget_ns
             else:
                 complete, stale = step_start, False
+            t_next = src.t_next()  # buffered: the source is caught up
+            jumped = t_next is not None and not b - P - jump_us <= t_next < b + jump_us
             k = self._boundary(b, step, k, complete, stale, acc_src, acc_ing, early_ns,
                                fb.events_in_crop - n_in_last)
             n_in_last = fb.events_in_crop
@@ -344,7 +352,15 @@ class Loop:
             step_start = clock()
             step += 1
             b += P
-            self.sensor_span_us = b - t_first
+            if jumped:
+                skipped = self._discontinuity(t_next, b, step)
+                b += skipped
+                s0 += skipped  # paced: the wall clock goes on from the new time
+                if t_stop is not None:
+                    t_stop += skipped
+            if floored:
+                src.floor_us = b - P - jump_us
+            self.sensor_span_us = b - t_first - self.skipped_us
             if paced:
                 self._next_due_ns = int(wall0 + (b - s0) * ns_per_us)
                 if read_ahead is not None:
@@ -404,6 +420,21 @@ class Loop:
         if not advanced:  # the slot is out: now advance (and fold) the state, off the path
             fb.skip_readout()
         return nxt
+
+    def _discontinuity(self, t_next: int, b: int, step: int) -> int:
+        """The sensor clock jumped (next event at ``t_next``, the open window ends at ``b``):
+        the filterbank moves to ``t_next``'s window in O(1) (``FilterBank.jump_to``), presence
+        starts again (so the policy resets the smoother and ends an episode), the alerts that
+        follow are DEGRADED. Returns the boundary shift in µs (negative for a jump back)."""
+        new_b = self.fb.jump_to(t_next)
+        self.presence.reset()
+        if t_next >= b:
+            self.jumps_forward += 1
+        else:
+            self.jumps_back += 1
+        self.skipped_us += new_b - b
+        self.last_trouble_step = step
+        return new_b - b
 
     def _early_pays(self) -> bool:
         """Requantising a late block costs ~6x its share of a full readout (random access):
@@ -573,6 +604,8 @@ class Loop:
             "source": dict(getattr(self.source, "counters", {}) or {}),
             "shed_stale": self.shed_stale,
             "shed_replaced": self.shed_replaced,
+            "time_discontinuities": {"forward": self.jumps_forward, "back": self.jumps_back,
+                                     "skipped_s": round(self.skipped_us / 1e6, 6)},
             "early_patched_blocks": self.early.patched_total if self.early else 0,
             "presence": self.presence.state(),
             "policy": self.policy.state(),
@@ -598,6 +631,7 @@ class Loop:
             "events": n_ev,
             "events_per_s": round(counters["source_events"] / wall_s, 1) if wall_s else None,
             "end": self.end_reason,
+            "time_discontinuities": self.jumps_forward + self.jumps_back,
         })
         preds = self.preds.as_dict() if self.preds is not None else None
         return LoopResult(rows, summary, self.alerts, preds, counters)

@@ -73,6 +73,15 @@ class Presence:
                 self.losses += 1
         return self.present
 
+    def reset(self) -> None:
+        """Forget the background level and the object (a time discontinuity): the next
+        readout starts a new estimate, and the policy, seeing no object, resets the smoother."""
+        self.level = -1.0
+        self.misses = 0
+        if self.present:
+            self.present = False
+            self.losses += 1
+
     def state(self) -> dict:
         return {"present": self.present, "background_level": round(self.level, 1),
                 "track": self.track, "acquisitions": self.acquisitions, "losses": self.losses}

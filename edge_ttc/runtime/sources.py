@@ -41,6 +41,7 @@ from edge_ttc.events.header import (
 )
 
 _EMPTY = np.zeros(0, EVENT_DTYPE)
+FLOOR_NONE = -(1 << 62)
 FAST_BLOCK_BYTES = 1 << 20
 PACED_BLOCK_BYTES = 16 << 10  # ~8k words: a block decodes in ~0.1 ms, never a latency spike
 
@@ -50,11 +51,12 @@ class SourceError(EdgeTTCError):
 
 
 @nb.njit(cache=True, nogil=True)
-def _cut(t, pos, upto):
-    """Index of the first event at or past ``upto`` from ``pos`` on (stream order)."""
+def _cut(t, pos, upto, floor):
+    """Index of the first event at or past ``upto`` from ``pos`` on (stream order), or of the
+    first before ``floor`` (the clock jumped back: the loop starts again there)."""
     n = t.shape[0]
     i = pos
-    while i < n and t[i] < upto:
+    while i < n and floor <= t[i] < upto:
         i += 1
     return i
 
@@ -93,6 +95,7 @@ class FileSource:
         self.at_end = False
         self.caught_up = False
         self.events_read = 0
+        self.floor_us = FLOOR_NONE  # next_chunk stops at an event before this (a jump back)
 
     @property
     def t_first_us(self) -> int | None:
@@ -170,7 +173,7 @@ class FileSource:
             self.caught_up = True
             return _EMPTY
         blk, pos = self._blk, self._pos
-        cut = _cut(blk["t"], pos, upto_us)
+        cut = _cut(blk["t"], pos, upto_us, self.floor_us)
         self._pos = cut
         self.caught_up = cut < blk.shape[0]
         return blk[pos:cut]
@@ -206,6 +209,9 @@ class StreamSource:
             raise SourceError(f"{name}: the stream states no geometry; pass --geometry WxH")
         self.width, self.height = int(geo[0]), int(geo[1])
         version = header_evt_version(head) if head is not None else None
+        if head is None and fmt is None:  # random bytes decode as events too: say so instead
+            raise SourceError(f"{name}: no RAW '%' header; pass --format evt3 (or evt2) to "
+                              "read a headerless stream")
         self.format = fmt or version or "evt3"
         if self.format not in ("evt3", "evt2"):
             raise SourceError(f"{name}: stream encoding {self.format!r} is not supported "
@@ -219,6 +225,7 @@ class StreamSource:
         self._t_first: int | None = None
         self.events_read = 0
         self.counters: dict[str, int] = {}
+        self.floor_us = FLOOR_NONE  # next_chunk stops at an event before this (a jump back)
 
     @property
     def t_first_us(self) -> int | None:
@@ -274,7 +281,7 @@ class StreamSource:
                 self.caught_up = True
                 return _EMPTY
         blk, pos = self._blk, self._pos
-        cut = _cut(blk["t"], pos, upto_us)
+        cut = _cut(blk["t"], pos, upto_us, self.floor_us)
         self._pos = cut
         self.caught_up = cut < blk.shape[0]
         return blk[pos:cut]
@@ -407,6 +414,14 @@ class BackgroundSource:
         return self.inner.counters
 
     @property
+    def floor_us(self) -> int:
+        return self.inner.floor_us
+
+    @floor_us.setter
+    def floor_us(self, value: int) -> None:
+        self.inner.floor_us = value
+
+    @property
     def events_read(self) -> int:
         return self.inner.events_read + self.background_events
 
@@ -514,13 +529,14 @@ def warm_up() -> None:
     a["t"] = [1, 2, 3, 4]
     bg = np.zeros(8, EVENT_DTYPE)
     out = np.zeros(16, EVENT_DTYPE)
-    _cut(a["t"], 0, 3)
+    _cut(a["t"], 0, 3, FLOOR_NONE)
     n = _background(bg, 0, 0, 10, 4, 640, 480, np.ones(1, np.uint64))
     _merge(a[:4], bg, n, out)
 
 
 def open_source(spec: str, profile, *, geometry=None, repeat: int = 1, rate_mev_s: float = 0.0,
-                burst: Burst | None = None, paced: bool = False, seed: int = 0):
+                burst: Burst | None = None, paced: bool = False, seed: int = 0,
+                fmt: str | None = None):
     """A source from the command line's ``--source``: a file or folder, or ``-`` for stdin."""
     geo = geometry
     if isinstance(geo, str):
@@ -530,7 +546,8 @@ def open_source(spec: str, profile, *, geometry=None, repeat: int = 1, rate_mev_
     if spec == "-":
         if repeat != 1:
             raise SourceError("--repeat needs a file source, not stdin")
-        src = StreamSource(0, geo, default_geometry=(profile.sensor.width, profile.sensor.height))
+        src = StreamSource(0, geo, fmt=fmt,
+                           default_geometry=(profile.sensor.width, profile.sensor.height))
     else:
         try:
             src = FileSource(spec, geo, repeat=repeat,
