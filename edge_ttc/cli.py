@@ -68,9 +68,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"edge-ttc {args.command}: interrupted", file=sys.stderr)
         return 130
+    except MemoryError:
+        print(f"edge-ttc {args.command}: error: out of memory (a setting too large?)",
+              file=sys.stderr)
+        return 2
     except BrokenPipeError:
         # `edge-ttc ... | head` is normal use, not a failure.
         return 0
+    except OSError as exc:  # a path the user named cannot be read or written
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"edge-ttc {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

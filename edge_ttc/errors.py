@@ -26,3 +26,29 @@ class ConfigError(EdgeTTCError, ValueError):
 # What the CLI reports as one line and exit status 2. firmware_bridge has its own base class (it
 # runs without edge_ttc on the robot side), so its errors are listed beside ours, not derived.
 USER_ERRORS: tuple[type[Exception], ...] = (EdgeTTCError, BridgeError)
+
+
+class OutputPathError(EdgeTTCError, ValueError):
+    """An output path cannot be written: a directory, a missing parent, no permission."""
+
+
+def check_output_file(path, option: str = "output", make_parents: bool = False) -> None:
+    """Refuse an output file path now, before any work: one that names a directory, sits in a
+    folder that does not exist (``make_parents``: is created now), or cannot be written."""
+    import os
+    from pathlib import Path
+
+    p = Path(path)
+    parent = p.parent if str(p.parent) else Path(".")
+    if p.is_dir():
+        raise OutputPathError(f"{p}: {option} names a directory, not a file")
+    if make_parents and not parent.exists():
+        try:
+            parent.mkdir(parents=True)
+        except OSError as exc:
+            raise OutputPathError(f"{p}: cannot make {option}'s folder: {exc.strerror}") from None
+    if not parent.is_dir():
+        raise OutputPathError(f"{p}: {option}'s folder {parent} does not exist")
+    if (p.exists() and not os.access(p, os.W_OK)) or (not p.exists()
+                                                        and not os.access(parent, os.W_OK)):
+        raise OutputPathError(f"{p}: {option} cannot be written (permission denied)")

@@ -91,7 +91,10 @@ def profile_once(args, profile_spec: str, source_spec: str, rate: float, repeat:
     burst = Burst.parse(args.burst) if args.burst else None
     source = open_source(source_spec, profile, geometry=args.geometry, repeat=repeat,
                          rate_mev_s=rate, burst=burst, paced=opts.mode == "paced",
-                         seed=args.seed)
+                         seed=args.seed, fmt=getattr(args, "format", None))
+    from edge_ttc.profiles import check_geometry
+
+    check_geometry(profile, source.width, source.height, source_spec)
     out.mkdir(parents=True, exist_ok=True)
     receiver = link = None
     if args.serial == "pty":
@@ -138,13 +141,16 @@ def profile_once(args, profile_spec: str, source_spec: str, rate: float, repeat:
 
 
 def _shown(path) -> str:
-    """A model path as a report shows it: relative to the working directory when inside it
-    (reference reports are committed; an absolute path would name one machine's checkout)."""
+    """A model path as a report shows it: relative to the source tree (or else the working
+    directory) when inside it, wherever the command ran from (reference reports are committed;
+    an absolute path would name one machine's checkout); else the file's name alone."""
     p = Path(path).resolve()
-    try:
-        return str(p.relative_to(Path.cwd().resolve()))
-    except ValueError:
-        return str(p)
+    for root in (Path(__file__).resolve().parents[2], Path.cwd().resolve()):
+        try:
+            return str(p.relative_to(root))
+        except ValueError:
+            continue
+    return p.name
 
 
 def _line(r: dict, where) -> str:

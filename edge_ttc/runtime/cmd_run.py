@@ -40,6 +40,8 @@ def add_common(parser: argparse.ArgumentParser, source_required: bool = True) ->
                         help="pin the ingest (and inference) thread to these CPUs")
     parser.add_argument("--geometry", metavar="WxH", help="sensor size if the source does "
                         "not state it")
+    parser.add_argument("--format", choices=("evt3", "evt2"), help="encoding of a stdin "
+                        "stream without a RAW '%%' header (one with a header states it)")
     parser.add_argument("--max-seconds", type=float, metavar="S",
                         help="stop after S seconds of sensor time")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
@@ -77,28 +79,48 @@ def parse_affinity(text: str | None) -> tuple[int, ...] | None:
 def loop_options(args, record_predictions: bool = False):
     from edge_ttc.runtime.loop import LoopOptions
 
-    mode = "live" if args.source == "-" else ("paced" if args.realtime else "fast")
+    # A regular file redirected to stdin is a recording, not a camera: replayed, not shed.
+    live = args.source == "-" and not _stdin_is_a_file()
+    mode = "live" if live else ("paced" if args.realtime else "fast")
     return LoopOptions(mode=mode, workers=args.workers, early_readout_us=args.early_readout_us,
                        speed=args.speed, max_seconds=args.max_seconds,
                        record_predictions=record_predictions,
                        affinity=parse_affinity(args.affinity))
 
 
+def _stdin_is_a_file() -> bool:
+    import os
+    import stat
+
+    try:
+        return stat.S_ISREG(os.fstat(0).st_mode)
+    except OSError:
+        return False
+
+
 def run(args: argparse.Namespace) -> int:
     from edge_ttc.runtime.realtime import pin_thread_env
 
     pin_thread_env()
+    from edge_ttc.errors import check_output_file
     from edge_ttc.runtime import session as S
     from edge_ttc.runtime.infer import model_id
     from edge_ttc.runtime.realtime import cpu_times, machine, steal_pct
     from edge_ttc.runtime.report import build_report, write_reports
     from edge_ttc.runtime.sources import open_source
 
+    for option, path in (("--alerts", args.alerts), ("--report", args.report),
+                         ("--predictions", args.predictions)):
+        if path:  # before the run: a bad output path must not cost the whole run
+            check_output_file(path, option)
     profile = S.load(args.profile, args.overrides)
     opts = loop_options(args, record_predictions=bool(args.predictions))
     runner, model_path = S.open_model(profile, args.model)
     source = open_source(args.source, profile, geometry=args.geometry,
-                         paced=opts.mode == "paced")
+                         paced=opts.mode == "paced", fmt=args.format)
+    from edge_ttc.profiles import check_geometry
+
+    check_geometry(profile, source.width, source.height, args.source)
     port = args.serial if args.serial is not None else profile.serial.port
     port = "" if port in ("none", "-") else port
     link = S.open_link(profile, port, args.baud, model_id(runner.contract, runner.path)) \
@@ -111,6 +133,7 @@ def run(args: argparse.Namespace) -> int:
         streams.append(sys.stdout)
     m = machine()
     ticks = cpu_times()
+    _SIGNALLED.clear()
     old_term = signal.signal(signal.SIGTERM, _interrupt)  # a service stop ends like ^C
     try:
         result, _ = S.Session(profile, runner, model_path, source, link, opts).run(streams)
@@ -136,10 +159,29 @@ def run(args: argparse.Namespace) -> int:
 
         np.savez(args.predictions, **result.predictions)
     print(summary_line(report), file=sys.stderr)
+    return exit_status(report, link is not None)
+
+
+# Exit statuses a script can tell apart (README, Commands).
+EXIT_NOT_DELIVERED = 3
+EXIT_SIGINT, EXIT_SIGTERM = 130, 143
+_SIGNALLED: list[int] = []
+
+
+def exit_status(report: dict, serial: bool) -> int:
+    """130 / 143 for a run stopped by SIGINT / SIGTERM, 3 when a serial port was given and no
+    frame ever reached it, else 0."""
+    if report.get("end") == "interrupted":
+        return EXIT_SIGTERM if signal.SIGTERM in _SIGNALLED else EXIT_SIGINT
+    if serial and not report.get("serial", {}).get("frames_written", 0):
+        print(f"edge-ttc run: no frame reached the serial port "
+              f"({report['serial'].get('last_error') or 'never connected'})", file=sys.stderr)
+        return EXIT_NOT_DELIVERED
     return 0
 
 
 def _interrupt(signum, frame) -> None:
+    _SIGNALLED.append(signum)
     raise KeyboardInterrupt
 
 
@@ -150,4 +192,8 @@ def summary_line(r: dict) -> str:
             f"{e['p50']} p99 {e['p99']} max {e['max']} ms, deadline misses "
             f"{r['deadline_misses']} ({r['late_steps']} late, {r['shed_readouts']} shed), "
             f"alerts {r['alerts']}" + (f", truncated recording ({trunc} byte(s) cut)"
-                                       if trunc else ""))
+                                       if trunc else "")
+            + (f", time discontinuities {r['time_discontinuities']}"
+               if r.get("time_discontinuities") else "")
+            + (f", serial {ser['frames_written']} frame(s) delivered, {ser['dropped']} dropped"
+               if (ser := r.get("serial")) else ""))

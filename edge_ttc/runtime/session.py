@@ -143,6 +143,32 @@ class PtyReceiver:
         return {"received": by_type, "receiver_counters": counters}
 
 
+class LinkWatch:
+    """Says on stderr that the serial link is down: at the first failed connect, then every
+    ``every_s`` while it lasts, with what was dropped so far (the main thread polls it)."""
+
+    def __init__(self, link, every_s: float = 5.0, stream: IO[str] | None = None):
+        self.link, self.every_s = link, every_s
+        self.stream = stream if stream is not None else sys.stderr
+        self._next = 0.0
+        self.warnings = 0
+
+    def poll(self) -> None:
+        st = self.link.stats
+        if st.connected:
+            self._next = 0.0  # a later outage is said again at once
+            return
+        now = time.monotonic()
+        if not st.connect_failures or now < self._next:
+            return
+        self._next = now + self.every_s
+        self.warnings += 1
+        print(f"edge-ttc run: warning: serial {self.link.config.port}: not connected "
+              f"({st.last_error or 'no port'}); {st.frames_written} frame(s) delivered, "
+              f"{st.dropped + st.queued} dropped or waiting; retrying", file=self.stream,
+              flush=True)
+
+
 @dataclass
 class Session:
     """A prepared run: call ``run()`` once."""
@@ -159,8 +185,14 @@ class Session:
 
         loop = Loop(self.profile, self.runner, self.source, self.link, self.options)
         writer = AlertWriter(loop.alerts, alert_streams or [])
+        watch = LinkWatch(self.link) if self.link is not None else None
+
+        def idle() -> None:
+            writer.drain()
+            if watch is not None:
+                watch.poll()
         try:
-            result = loop.run(on_idle=writer.drain)
+            result = loop.run(on_idle=idle)
         finally:
             self.source.close()
         writer.drain()
