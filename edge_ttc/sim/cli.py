@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
 import time
 
@@ -74,9 +76,31 @@ def run(args) -> int:
     if cfg.object != args.object:
         raise ConfigError("--set object=... conflicts with --object; use --object")
     start = time.perf_counter()
-    index = simulate_set(cfg, args.count, args.seed, args.out, workers=args.workers,
-                         progress=_progress(start))
+    signals: list[int] = []
+    with _stop_on_signals(signals):
+        index = simulate_set(cfg, args.count, args.seed, args.out, workers=args.workers,
+                             progress=_progress(start), stop=lambda: bool(signals))
     n_ev = sum(r["events"] for r in index["recordings"])
+    n = len(index["recordings"])
+    if signals:
+        print(f"edge-ttc simulate: interrupted: {n} of {args.count} recordings complete in "
+              f"{args.out} (listed in its index.json); the same command finishes the set",
+              file=sys.stderr)
+        return 128 + signals[0]
     print(f"wrote {args.count} {args.object} recordings ({n_ev} events) to {args.out} "
           f"in {time.perf_counter() - start:.1f} s", file=sys.stderr)
     return 0
+
+
+@contextlib.contextmanager
+def _stop_on_signals(signals: list[int]):
+    """SIGINT and SIGTERM only note themselves in ``signals``: the set stops between
+    recordings (an exception raised inside a numba kernel surfaced as a SystemError)."""
+    def note(signum, frame) -> None:
+        signals.append(signum)
+    old = {s: signal.signal(s, note) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)

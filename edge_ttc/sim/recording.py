@@ -503,9 +503,21 @@ def _reusable(out: Path, cfg: SimConfig, seed: int, count: int) -> list[dict]:
     for e in old.get("recordings", []):
         folder = out / str(e.get("name"))
         if e.get("index", count) < count and all(
-                (folder / f).is_file() for f in ("recording.json", "trajectory.csv", "events.raw")):
+                (folder / f).is_file() for f in ("recording.json", "trajectory.csv", "events.raw")
+        ) and _same_recording(folder, e, cfg):
             keep.append(e)
     return keep
+
+
+def _same_recording(folder: Path, entry: dict, cfg: SimConfig) -> bool:
+    """Whether the folder still holds the recording the index names: a run of another set
+    into the same folder, stopped before it wrote its own index, leaves the old index naming
+    folders it overwrote."""
+    try:
+        meta = json.loads((folder / "recording.json").read_text())
+    except (ValueError, OSError):
+        return False
+    return meta.get("seed") == entry.get("seed") and meta.get("config") == cfg.to_dict()
 
 
 def _one(args) -> dict:
@@ -522,34 +534,70 @@ def _one(args) -> dict:
 
 
 def simulate_set(cfg: SimConfig, count: int, seed: int, out: str | os.PathLike,
-                 workers: int = 1, progress: Callable[[int, int], None] | None = None) -> dict:
+                 workers: int = 1, progress: Callable[[int, int], None] | None = None,
+                 stop: Callable[[], bool] | None = None) -> dict:
     """Simulate ``count`` recordings into ``out``; the same seed gives the same files whatever
     ``workers`` is (each recording's seed depends only on (seed, index)). Recordings ``out``
-    already holds from the same set are kept (``_reusable``)."""
+    already holds from the same set are kept (``_reusable``).
+
+    ``stop()`` true (a signal arrived): no new recording starts, the workers are ended, and
+    index.json lists the recordings complete so far with ``"complete": false`` (a rerun of
+    the same command keeps them and simulates the rest)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     entries: list[dict] = _reusable(out, cfg, int(seed), count)
     have = {e["index"] for e in entries}
     jobs = [(cfg.to_dict(), int(seed), i, str(out)) for i in range(count) if i not in have]
-    if workers <= 1:
-        for job in jobs:
-            entries.append(_one(job))
-            if progress:
-                progress(len(entries), count)
-    else:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+    stop = stop or (lambda: False)
 
-        ctx = mp.get_context("spawn")  # fresh interpreters: no forked numba or thread state
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = [pool.submit(_one, job) for job in jobs]
-            for fut in as_completed(futures):
-                entries.append(fut.result())
-                if progress:
-                    progress(len(entries), count)
-    entries.sort(key=lambda e: e["index"])
-    index = {"format": "edge-ttc simulated set 1", "simulator_version": SIMULATOR_VERSION,
-             "object": cfg.object, "count": count, "seed": int(seed),
-             "config": cfg.to_dict(), "recordings": entries}
-    (out / "index.json").write_text(json.dumps(index, indent=2) + "\n")
+    def done(entry: dict) -> None:
+        entries.append(entry)
+        if progress:
+            progress(len(entries), count)
+    try:
+        if workers <= 1:
+            for job in jobs:
+                if stop():
+                    break
+                done(_one(job))
+        else:
+            _in_workers(jobs, workers, done, stop)
+    finally:  # whatever ended the run, what is complete is listed
+        entries.sort(key=lambda e: e["index"])
+        index = {"format": "edge-ttc simulated set 1", "simulator_version": SIMULATOR_VERSION,
+                 "object": cfg.object, "count": count, "seed": int(seed),
+                 "config": cfg.to_dict(), "recordings": entries}
+        if len(entries) < count:
+            index["complete"] = False
+        (out / "index.json").write_text(json.dumps(index, indent=2) + "\n")
     return index
+
+
+def _in_workers(jobs: list, workers: int, done: Callable[[dict], None],
+                stop: Callable[[], bool]) -> None:
+    """Run ``jobs`` in ``workers`` processes; on ``stop()`` end them at once (a worker's
+    recording in progress is lost: its folder is not in the index, so a rerun redoes it)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")  # fresh interpreters: no forked numba or thread state
+    pool = ctx.Pool(workers, initializer=_ignore_interrupts)
+    try:
+        results = pool.imap_unordered(_one, jobs)
+        left = len(jobs)
+        while left and not stop():
+            try:
+                entry = results.next(timeout=0.2)
+            except mp.TimeoutError:
+                continue
+            done(entry)
+            left -= 1
+    finally:
+        pool.terminate()
+        pool.join()
+
+
+def _ignore_interrupts() -> None:
+    """Workers leave ^C to the parent (which ends them): no traceback from each of them."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
