@@ -49,6 +49,25 @@ class Impact:
         return float(polar(self.x_m, self.y_m)[1])
 
 
+OPENCV_DISTORTION = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+
+
+def distortion_terms(dist) -> dict[str, float]:
+    """A recording.json ``camera.distortion`` as named terms: the simulator's mapping
+    (``{"model": "radial", "k1": .., "k2": ..}``), or the list calibration tools write in
+    OpenCV's order ``[k1, k2, p1, p2, k3, ...]``. None: no distortion."""
+    if dist is None:
+        return {}
+    if isinstance(dist, list | tuple):
+        if len(dist) > len(OPENCV_DISTORTION):
+            raise ValueError(f"{len(dist)} distortion terms; OpenCV's list has at most "
+                             f"{len(OPENCV_DISTORTION)}")
+        return {k: float(v) for k, v in zip(OPENCV_DISTORTION, dist, strict=False)}
+    if isinstance(dist, dict):
+        return {k: float(v) for k, v in dist.items() if k in OPENCV_DISTORTION}
+    raise TypeError(f"distortion must be a mapping or a list, got {type(dist).__name__}")
+
+
 @dataclass(frozen=True, eq=False)
 class GroundTruth:
     """A recording's trajectory and metadata (never its events; those are read separately).
@@ -94,7 +113,7 @@ class GroundTruth:
 
         try:
             c = self.meta["camera"]
-            dist = c.get("distortion", {})
+            dist = distortion_terms(c.get("distortion"))
             return Camera(int(c["width"]), int(c["height"]), float(c["fx"]), float(c["fy"]),
                           float(c["cx"]), float(c["cy"]), float(dist.get("k1", 0.0)),
                           float(dist.get("k2", 0.0)))
@@ -106,7 +125,11 @@ class GroundTruth:
     def camera_is_exact(self) -> bool:
         """False when recording.json has lens terms ``camera`` leaves out (the tangential p1,
         p2 and the k3 of an OpenCV model): fine for visibility, not for moving events."""
-        dist = self.meta.get("camera", {}).get("distortion", {}) or {}
+        try:
+            dist = distortion_terms(self.meta.get("camera", {}).get("distortion"))
+        except (TypeError, ValueError) as exc:
+            raise LabelError(f"{self._where}: recording.json has no usable 'camera' "
+                             f"distortion ({exc})") from None
         return all(float(dist.get(k, 0.0)) == 0.0 for k in ("p1", "p2", "k3"))
 
     @cached_property

@@ -81,6 +81,7 @@ def check_input_shape(config, profile, where: str) -> None:
 def export(args: argparse.Namespace) -> dict:
     import onnx
 
+    from edge_ttc.errors import check_output_file
     from edge_ttc.profiles import profile_from_dict
     from edge_ttc.runtime.model import ModelRunner
     from edge_ttc.train.checkpoint import load_checkpoint
@@ -92,10 +93,8 @@ def export(args: argparse.Namespace) -> dict:
     check_input_shape(ckpt.config, profile, args.checkpoint)
     net = ckpt.model.ensembled(args.ensemble, profile)
     out = Path(args.out) if args.out else Path(args.checkpoint).with_suffix(".onnx")
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)  # -o new/dir/model.onnx makes the folder
-    except OSError as exc:
-        raise ConfigError(f"{out}: cannot create its folder: {exc.strerror or exc}") from None
+    # -o new/dir/model.onnx makes the folder; an unwritable -o is refused before the export
+    check_output_file(out, "-o", make_parents=True)
     batch_out = out.with_name(out.stem + ".batch.onnx")
     meta = provenance(ckpt, net, args.opset, args.threads)
     x = parity_inputs(profile, args.check)

@@ -44,6 +44,10 @@ def run(args) -> int:
 
     if not args.out and not args.png:
         raise ConfigError("nothing to write: give --out NPZ and/or --png DIR")
+    if args.out:
+        from edge_ttc.errors import check_output_file
+
+        check_output_file(args.out, "--out", make_parents=True)
     profile = load_profile(args.profile, dict(parse_override(s) for s in args.set))
     source = _events_file(Path(args.source))
     info = open_recording(source, args.geometry)
@@ -87,13 +91,9 @@ def _events_file(path: Path) -> Path:
 
 
 def _check_geometry(width: int, height: int, profile, source: Path) -> None:
-    s = profile.sensor
-    if (width, height) != (s.width, s.height):
-        raise ConfigError(
-            f"{source}: a {width}x{height} recording, but profile {profile.name!r} is for a "
-            f"{s.width}x{s.height} sensor (its crop would be wrong); use a profile for this "
-            "geometry or --set sensor.width=... --set sensor.height=... --set filterbank.crop=..."
-        )
+    from edge_ttc.profiles import check_geometry
+
+    check_geometry(profile, width, height, source)
 
 
 def _check_size(events, profile, args, source: Path) -> None:
@@ -116,9 +116,10 @@ def _check_size(events, profile, args, source: Path) -> None:
 
 
 def _write_npz(path: Path, x: np.ndarray, t_us: np.ndarray, profile) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
     # The profile goes along as JSON text (no pickle), so the file says how it was made.
-    np.savez(path, x=x, t_us=t_us, profile_json=np.array(json.dumps(profile.to_dict())))
+    # Through a file object: np.savez given a name adds ".npz" to one without it.
+    with open(path, "wb") as fh:
+        np.savez(fh, x=x, t_us=t_us, profile_json=np.array(json.dumps(profile.to_dict())))
 
 
 def write_mosaics(folder: Path, t_us: np.ndarray, x: np.ndarray, profile, count: int) -> list:

@@ -12,11 +12,13 @@ from pathlib import Path
 
 import numpy as np
 
+from edge_ttc.bins import R_EDGES_M, THETA_EDGES_DEG
 from edge_ttc.runtime.contract import (
     CONTRACT_KEY,
     OUTPUT_NAMES,
     ModelContractError,
     check_contract,
+    input_shape,
     parse_contract,
 )
 
@@ -78,7 +80,29 @@ class ModelRunner:
         self.layout = self.contract["input"]["layout"]
         self.batch_dynamic = not isinstance(self.input_shape[0], int)
         self._feed = {self.input_name: None}
+        self._check_shapes(profile)
         self.warm_up(warmup)
+
+    def _check_shapes(self, profile) -> None:
+        """The graph itself against the profile, not only its contract's word: the input's
+        fixed dimensions, and every output's shape on one run (a head with 7 R bins under a
+        dart contract must not alert)."""
+        want = input_shape(profile, self.layout)
+        got = self.input_shape
+        if len(got) != len(want) or any(isinstance(g, int) and g != w
+                                        for g, w in zip(got[1:], want[1:], strict=True)):
+            raise ModelContractError(f"{self.path}: the graph's input shape {got} does not fit "
+                                     f"the profile's {self.layout} tensor {want}")
+        n = got[0] if isinstance(got[0], int) else 1
+        x = np.zeros([n, *want[1:]], np.uint8)
+        tau, p_r, p_theta = self.session.run(None, {self.input_name: x})
+        n_r, n_t = len(R_EDGES_M) - 1, len(THETA_EDGES_DEG) - 1
+        for name, out, shapes in (("tau", tau, ((n,), (n, 1))), ("p_r", p_r, ((n, n_r),)),
+                                  ("p_theta", p_theta, ((n, n_t),))):
+            if tuple(out.shape) not in shapes:
+                raise ModelContractError(
+                    f"{self.path}: output {name!r} has shape {list(out.shape)}, expected "
+                    f"{' or '.join(str(list(s)) for s in shapes)} (the profile's bins)")
 
     def warm_up(self, n: int) -> None:
         shape = [1 if not isinstance(d, int) else d for d in self.input_shape]

@@ -43,6 +43,9 @@ def run(args) -> int:
 
     if args.batch < 1:
         raise ConfigError(f"--batch must be >= 1, got {args.batch}")
+    from edge_ttc.errors import check_output_file
+
+    check_output_file(args.report, "--report", make_parents=True)  # before the scoring
     report = evaluate(args.model, args.recordings, args.profile, plots=args.plots,
                       batch=args.batch, smoother_overrides=args.smoother,
                       fit=args.fit_smoother, ensemble=args.ensemble)

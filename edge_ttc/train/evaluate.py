@@ -233,6 +233,7 @@ def score_recording(rec: Path, profile, predict, smoother_cfg,
     if times.size == 0:
         raise EvalError(f"{rec}: no readout between the object's first events and the impact")
     events = read_events(rec / "events.raw")
+    _check_events(events, rec / "events.raw", profile.filterbank.readout_period_us)
     t_us, x = render(events, profile, start_us=int(times[0]), end_us=int(times[-1]))
     keep = np.isin(t_us, times)
     t_us, x = t_us[keep], x[keep]
@@ -254,6 +255,19 @@ def score_recording(rec: Path, profile, predict, smoother_cfg,
         timing[key] = timing.get(key, 0.0) + dt
     return Scored(rec.name, t_us, lab["tau_s"], lab["r_bin"], lab["theta_bin"],
                   tau_hat, p_r, p_theta, post_r, post_theta, base, lab["in_view"], tau_fused)
+
+
+def _check_events(events: np.ndarray, path: Path, period_us: int) -> None:
+    """Refuse a recording evaluation cannot score: no events, or a clock that steps back by
+    more than a readout period (a sensor's few late µs are fine; the labels are in sensor
+    time, so a damaged clock would score the wrong readouts)."""
+    if events.size == 0:
+        raise EvalError(f"{path}: no events (a header alone): nothing to score")
+    back = np.diff(events["t"])
+    i = int(np.argmin(back)) if back.size else 0
+    if back.size and back[i] < -period_us:
+        raise EvalError(f"{path}: timestamps go back {-int(back[i])} us at event {i + 1}: "
+                        "a damaged clock; evaluation needs the sensor's own time")
 
 
 # -- the report ------------------------------------------------------------------------------

@@ -411,7 +411,15 @@ class Trainer:
         if not last.is_file():
             print(f"train: nothing to resume at {last}; starting at epoch 1", file=self.log)
             return
-        raw = torch.load(last, map_location="cpu", weights_only=True)
+        try:
+            raw = torch.load(last, map_location="cpu", weights_only=True)
+        except Exception as exc:  # torch raises many kinds on a bad file
+            raise TrainError(f"{last}: not a readable torch checkpoint "
+                             f"({exc.__class__.__name__}); remove it to start afresh") from None
+        if not isinstance(raw, dict) or not {"meta", "state_dict", "optimizer", "history",
+                                             "epoch"} <= set(raw):
+            raise TrainError(f"{last}: not an edge-ttc training checkpoint (no optimizer "
+                             "state to resume from); remove it to start afresh")
         meta = json.loads(raw.get("meta", "{}"))
         if meta.get("dataset_hash") != dataset_hash(self.data):
             raise TrainError(f"{last}: was trained on another dataset than {self.data} "
@@ -443,8 +451,9 @@ class Trainer:
         torch.manual_seed(cfg.seed * 100_003 + epoch)
         gen = torch.Generator().manual_seed(cfg.seed * 7_919 + epoch * 31 + d.rank)
         self.net.train()
-        bar = Progress(len(self.train_set), f"epoch {epoch + 1}/{planned}", self.log,
-                       enabled=d.main)
+        # The bar counts every rank's examples (b * world), so its total does too.
+        bar = Progress(self.sampler.rank_examples() * d.world, f"epoch {epoch + 1}/{planned}",
+                       self.log, enabled=d.main)
         sums = torch.zeros(5, dtype=torch.float64)
         run = None
         for x, tau, r, th in self.loader:
