@@ -51,7 +51,27 @@ def run(args: argparse.Namespace) -> int:
     out.write(_alert_table(result.alerts, imp))
     out.write(_latency(summary))
     out.write("\n".join(_receiver_lines(summary)) + "\n")
+    out.write(_notes(result.alerts, summary, profile))
     return 0
+
+
+def _notes(log, r: dict, profile) -> str:
+    """What a newcomer asks on seeing the output: one line each."""
+    recs = log.records(0, log.n)
+    lines = []
+    if any("DEGRADED" in (x.get("flag_names") or "") for x in recs):
+        lines.append(
+            f"note: DEGRADED marks alerts within {profile.alerts.degraded_hold} readouts of a "
+            f"readout the loop shed or finished past its {r['budget_ms']:g} ms budget (here "
+            f"{r['late_steps']} late, {r['shed_readouts']} shed: a slow or shared machine); "
+            "the estimate is the model's, made on fewer or later readouts")
+    lines.append("note: the robot's impact (x, y) is the centre of the predicted R and theta "
+                 "bins, not a measured point; the truth line gives the bins to compare")
+    lines.append("note: the same seed gives the same events, but a real-time run sheds and "
+                 "delays readouts as the machine's load varies, so alerts differ run to run; "
+                 "`edge-ttc run --source REC` (no --realtime) processes every readout and "
+                 "repeats exactly")
+    return "\n".join(lines) + "\n"
 
 
 def _simulate(obj: str, seed: int, tmp: Path):

@@ -183,6 +183,16 @@ class ShardBatchSampler(torch.utils.data.Sampler):
         for b in range(0, mine.size, self.batch_size):
             yield mine[b:b + self.batch_size].tolist()
 
+    def rank_examples(self) -> int:
+        """Examples this rank's epoch yields (under DDP every rank is padded to the same
+        number of batches, so the ranks together see more than the set holds)."""
+        orders = self._rank_orders()
+        mine = orders[self.rank]
+        if mine.size == 0:
+            return 0
+        n = self._n_batches([o.size for o in orders])
+        return n * self.batch_size if (self.drop_last or self.world > 1) else int(mine.size)
+
     def __len__(self) -> int:
         lengths = [o.size for o in self._rank_orders()]
         if not lengths or not lengths[self.rank]:
