@@ -38,6 +38,7 @@ CHANNEL_ORDERS = ("polarity-major",)
 MAX_TIMING_SLOTS = 1 << 22  # 4 M steps (70 min at 1 kHz): 0.5 GB of timing rows at most
 MAX_TIME_JUMP_US = 3_600_000_000  # an hour
 MAX_THREADS = 256  # onnxruntime intra-op threads
+MAX_SENSOR = 1 << 14  # pixels a side: the widest address any supported format carries
 MAX_LAZY_GROWTH = 60  # e^60 ≈ 1e26: event weights within one readout window stay in float32
 BLOCK = 4  # the filter state groups 4 neighbouring pixels of a row (see filterbank.kernel)
 
@@ -50,8 +51,8 @@ class SensorConfig:
     height: int = 480
 
     def __post_init__(self) -> None:
-        if self.width <= 0 or self.height <= 0:
-            raise ConfigError(f"[sensor] width and height must be positive, got "
+        if not (0 < self.width <= MAX_SENSOR and 0 < self.height <= MAX_SENSOR):
+            raise ConfigError(f"[sensor] width and height must be in 1..{MAX_SENSOR}, got "
                               f"{self.width}x{self.height}")
 
 
@@ -230,13 +231,16 @@ class AlertConfig:
             raise ConfigError(f"[alerts] tau_imminent_s must be >= 0, got {self.tau_imminent_s}")
         if not 0.0 <= self.min_confidence <= 1.0 or not 0.0 <= self.confidence_hysteresis <= 1.0:
             raise ConfigError("[alerts] min_confidence and confidence_hysteresis must be in [0, 1]")
-        if not self.max_rate_hz > 0:
-            raise ConfigError(f"[alerts] max_rate_hz must be > 0, got {self.max_rate_hz}")
+        if not 0 < self.max_rate_hz <= 1e6:
+            raise ConfigError(f"[alerts] max_rate_hz must be in (0, 1e6], got {self.max_rate_hz}")
+        if not self.tau_off_s <= 1000:
+            raise ConfigError(f"[alerts] tau_off_s must be <= 1000, got {self.tau_off_s}")
         if self.min_events < 0 or self.noise_sigmas < 0 or not self.background_tau_s > 0:
             raise ConfigError("[alerts] min_events, noise_sigmas must be >= 0 and "
                               "background_tau_s > 0")
-        if self.lost_after < 1 or self.degraded_hold < 0:
-            raise ConfigError("[alerts] lost_after must be >= 1 and degraded_hold >= 0")
+        if not (1 <= self.lost_after <= 1_000_000 and 0 <= self.degraded_hold <= 1_000_000):
+            raise ConfigError("[alerts] lost_after must be in 1..1000000 and degraded_hold in "
+                              "0..1000000")
 
 
 @dataclass(frozen=True)
@@ -255,12 +259,14 @@ class SerialConfig:
     reconnect_max_s: float = 2.0
 
     def __post_init__(self) -> None:
-        if self.baud <= 0 or self.queue_frames < 1:
-            raise ConfigError("[serial] baud must be > 0 and queue_frames >= 1")
-        if self.status_hz < 0 or self.hello_interval_s < 0:
-            raise ConfigError("[serial] status_hz and hello_interval_s must be >= 0")
-        if not 0 < self.reconnect_min_s <= self.reconnect_max_s:
-            raise ConfigError("[serial] need 0 < reconnect_min_s <= reconnect_max_s")
+        if not (0 < self.baud <= 100_000_000 and 1 <= self.queue_frames <= 65536):
+            raise ConfigError("[serial] baud must be in 1..100000000 and queue_frames in "
+                              "1..65536")
+        if not (0 <= self.status_hz <= 10_000 and 0 <= self.hello_interval_s <= 3600):
+            raise ConfigError("[serial] status_hz must be in [0, 10000] and hello_interval_s "
+                              "in [0, 3600]")
+        if not 0 < self.reconnect_min_s <= self.reconnect_max_s <= 3600:
+            raise ConfigError("[serial] need 0 < reconnect_min_s <= reconnect_max_s <= 3600")
 
 
 @dataclass(frozen=True)
@@ -294,12 +300,13 @@ class LatencyConfig:
     max_time_jump_us: int = 1_000_000
 
     def __post_init__(self) -> None:
-        if self.budget_us <= 0:
-            raise ConfigError(f"[latency] budget_us must be > 0, got {self.budget_us}")
+        if not 0 < self.budget_us <= 10_000_000:
+            raise ConfigError(f"[latency] budget_us must be in 1..10000000, got {self.budget_us}")
         if self.workers not in (1, 2):
             raise ConfigError(f"[latency] workers must be 1 or 2, got {self.workers}")
-        if self.early_readout_us < 0 or self.ingest_slice_us <= 0:
-            raise ConfigError("[latency] early_readout_us must be >= 0, ingest_slice_us > 0")
+        if not (0 <= self.early_readout_us <= 1_000_000 and 0 < self.ingest_slice_us <= 1_000_000):
+            raise ConfigError("[latency] early_readout_us must be in 0..1000000, "
+                              "ingest_slice_us in 1..1000000")
         if len(self.affinity) not in (0, 1, 2) or any(c < 0 for c in self.affinity):
             raise ConfigError(f"[latency] affinity must list 0, 1 or 2 CPU numbers, got "
                               f"{list(self.affinity)}")

@@ -75,7 +75,9 @@ def _print_text(s: dict) -> None:
     rows = [
         ("file", s["path"]),
         ("format", s["format"]),
-        ("geometry", f"{s['width']}x{s['height']} (from {s['geometry_source']})"),
+        ("geometry", "not stated (commands that map pixels ask for --geometry WxH)"
+         if s["geometry_source"] == "unstated"
+         else f"{s['width']}x{s['height']} (from {s['geometry_source']})"),
         ("events", f"{s['events']} ({s['events_on']} ON)"),
         ("time", f"{s['t_min_us']} .. {s['t_max_us']} µs ({s['duration_s']:.6f} s)"),
         ("rate", f"{s['rate_mev_s']:.3f} Mev/s mean, {s['peak_rate_mev_s']:.3f} Mev/s peak (1 ms)"),

@@ -102,7 +102,8 @@ class ModelRunner:
             if tuple(out.shape) not in shapes:
                 raise ModelContractError(
                     f"{self.path}: output {name!r} has shape {list(out.shape)}, expected "
-                    f"{' or '.join(str(list(s)) for s in shapes)} (the profile's bins)")
+                    f"{' or '.join(str(list(s)) for s in shapes)} (one τ per readout, the "
+                    "profile's R and θ bins)")
 
     def warm_up(self, n: int) -> None:
         shape = [1 if not isinstance(d, int) else d for d in self.input_shape]

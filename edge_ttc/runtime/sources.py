@@ -420,6 +420,8 @@ class BackgroundSource:
     @floor_us.setter
     def floor_us(self, value: int) -> None:
         self.inner.floor_us = value
+        if self._t_lo is not None and value > self._t_lo:  # the clock jumped on: no background
+            self._t_lo = value                               # for the time it jumped over
 
     @property
     def events_read(self) -> int:
