@@ -153,7 +153,7 @@ def test_command_with_an_unreadable_file(files, tmp_path, capsys, command):
 
 @pytest.mark.parametrize("option, where", [
     ("--alerts", "directory"), ("--alerts", "missing_parent"), ("--predictions", "missing_parent"),
-    ("--predictions", "directory"), ("--report", "missing_parent")])
+    ("--predictions", "directory"), ("--report", "directory")])
 def test_run_refuses_a_bad_output_path_first(files, tmp_path, capsys, option, where):
     target = tmp_path if where == "directory" else tmp_path / "nope" / "out.x"
     rc = main(["run", "--source", str(files["good"]), "--quiet", option, str(target)])

@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
     for option, path in (("--alerts", args.alerts), ("--report", args.report),
                          ("--predictions", args.predictions)):
         if path:  # before the run: a bad output path must not cost the whole run
-            check_output_file(path, option)
+            check_output_file(path, option, make_parents=option == "--report")
     profile = S.load(args.profile, args.overrides)
     opts = loop_options(args, record_predictions=bool(args.predictions))
     runner, model_path = S.open_model(profile, args.model)
