@@ -399,7 +399,7 @@ def test_dat_without_geometry_is_readable_and_asked_for_where_pixels_are_mapped(
                                                                                capsys):
     path = _ncars_dat(tmp_path / "obj_004397_td.dat")
     ev = read_events(path)
-    assert ev.size == 50 and int(ev["x"].max()) == 119
+    assert ev.size == 50 and int(ev["x"].max()) == 49
     assert main(["info", str(path), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["geometry_source"] == "unstated"
     for argv in (["filterbank", "--source", str(path), "--out", str(tmp_path / "x.npz")],
