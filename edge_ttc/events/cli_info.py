@@ -79,7 +79,9 @@ def _print_text(s: dict) -> None:
     rows = [
         ("file", s["path"]),
         ("format", s["format"]),
-        ("geometry", f"{s['width']}x{s['height']} (from {s['geometry_source']})"),
+        ("geometry", "not stated (commands that map pixels ask for --geometry WxH)"
+         if s["geometry_source"] == "unstated"
+         else f"{s['width']}x{s['height']} (from {s['geometry_source']})"),
         ("events", f"{s['events']} ({s['events_on']} ON)"),
         ("time", f"{s['t_min_us']} .. {s['t_max_us']} µs ({s['duration_s']:.6f} s)"),
         ("rate", f"{s['rate_mev_s']:.3f} Mev/s mean, {s['peak_rate_mev_s']:.3f} Mev/s peak (1 ms)"),
@@ -106,6 +108,8 @@ def run(args: argparse.Namespace) -> int:
             from edge_ttc.events.example import write_example
 
             path = str(write_example(Path(tmp) / "example.raw"))
+        elif (Path(path) / "events.raw").is_file():  # a recording folder, as `run` takes
+            path = str(Path(path) / "events.raw")
         summary = summarize(path, args.geometry)
     for message in summary["warnings"]:
         print(f"edge-ttc info: warning: {message}", file=sys.stderr)
