@@ -42,6 +42,8 @@ def check_output_file(path, option: str = "output", make_parents: bool = False) 
     parent = p.parent if str(p.parent) else Path(".")
     if p.is_dir():
         raise OutputPathError(f"{p}: {option} names a directory, not a file")
+    if parent.exists() and not parent.is_dir():
+        raise OutputPathError(f"{p}: cannot create its folder: {parent} is a file")
     if make_parents and not parent.exists():
         try:
             parent.mkdir(parents=True)

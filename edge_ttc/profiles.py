@@ -497,7 +497,7 @@ def model_file(profile: Profile | None, override: str | os.PathLike | None = Non
     if override:
         p = Path(override)
         if not p.is_file():
-            raise ModelFileError(f"model file not found: {p}")
+            raise ModelFileError(f"{p}: no such model file")
         return p
     if profile is None:
         raise ModelFileError("no model: pass --model MODEL.onnx, or a profile whose [model] "

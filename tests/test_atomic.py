@@ -36,7 +36,7 @@ def test_one_model_resolver(tmp_path):
     given = tmp_path / "m.onnx"
     given.write_bytes(b"")
     assert model_file(dart, given) == given == model_file(None, given)
-    with pytest.raises(ModelFileError, match="model file not found"):
+    with pytest.raises(ModelFileError, match="no such model file"):
         model_file(dart, tmp_path / "missing.onnx")
     with pytest.raises(ModelFileError, match="pass --model"):
         model_file(None)

@@ -25,7 +25,7 @@ from edge_ttc.runtime.live import FollowSource
 from edge_ttc.runtime.sources import SourceError, StreamSource
 
 SETS = [a for s in ALWAYS_ALERT for a in ("--set", s)]
-LOSSLESS = ["--workers", "1", "--set", "latency.budget_us=100000000",
+LOSSLESS = ["--workers", "1", "--set", "latency.budget_us=10000000",
             "--set", "latency.rt_priority=0"]  # never SCHED_FIFO on a shared test machine
 BUNDLED = REPO / "profiles" / "models" / "dart.onnx"
 
@@ -156,7 +156,7 @@ def test_run_follow_ends_on_sigint(dart_recording, model, tmp_path):
         if p.poll() is None:
             p.kill()
             p.wait()
-    assert p.returncode == 0, err
+    assert p.returncode == 130, err  # ^C ends the run with what it did, and says so
     assert "(live, interrupted)" in err
 
 

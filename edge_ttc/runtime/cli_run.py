@@ -149,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
     old_term = signal.signal(signal.SIGTERM, _interrupt)  # a service stop ends like ^C
     try:
         result, _ = S.Session(profile, runner, model_path, source, _out_link(link, mav),
-                              opts).run(streams)
+                              opts, watched=link).run(streams)
     finally:
         m["cpu_steal_pct"] = steal_pct(ticks, cpu_times())
         signal.signal(signal.SIGTERM, old_term)

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from edge_ttc.events import EVENT_DTYPE
-from edge_ttc.runtime.sources import SourceError, StreamSource, is_live_spec
+from edge_ttc.runtime.sources import FLOOR_NONE, SourceError, StreamSource, is_live_spec
 from edge_ttc.runtime.sources import _cut as _cut  # the stream-order cut rule
 
 _EMPTY = np.zeros(0, EVENT_DTYPE)
@@ -146,6 +146,7 @@ class DvSource:
         if idle_s <= 0:
             raise SourceError(f"--idle-seconds must be > 0, got {idle_s}")
         self.reader, self.about, self.idle_s = reader, about, float(idle_s)
+        self.floor_us = FLOOR_NONE  # next_chunk stops at an event before this (a jump back)
         res = reader.getEventResolution()
         if res is None:
             raise SourceError(f"{about.get('address') or about.get('camera')}: the stream "
@@ -211,7 +212,7 @@ class DvSource:
                 self.caught_up = True
                 return _EMPTY
         blk, pos = self._blk, self._pos
-        cut = _cut(blk["t"], pos, upto_us)
+        cut = _cut(blk["t"], pos, upto_us, self.floor_us)
         self._pos = cut
         self.caught_up = cut < blk.shape[0]
         return blk[pos:cut]

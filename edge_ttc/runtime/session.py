@@ -178,13 +178,17 @@ class Session:
     source: object
     link: object | None
     options: object
+    # The serial link whose outages are said on stderr, where ``link`` is more than it (a
+    # MAVLink tee); None: ``link`` itself.
+    watched: object | None = None
 
     def run(self, alert_streams: list[IO[str]] | None = None):
         from edge_ttc.runtime.loop import Loop
 
         loop = Loop(self.profile, self.runner, self.source, self.link, self.options)
         writer = AlertWriter(loop.alerts, alert_streams or [])
-        watch = LinkWatch(self.link) if self.link is not None else None
+        serial = self.watched if self.watched is not None else self.link
+        watch = LinkWatch(serial) if hasattr(serial, "stats") else None
 
         def idle() -> None:
             writer.drain()
