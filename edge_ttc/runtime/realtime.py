@@ -122,9 +122,11 @@ def cpu_probe_s(iterations: int = PROBE_ITERATIONS) -> float:
 
     A shared VM's speed changes by the hour without any steal showing; a latency figure
     is read against this (taken before and after the run) rather than against the CPU model."""
+    # Run as module-level code (globals, not fast locals), as `python -c "for _ in
+    # range(10_000_000): pass"` does: the figure the project's notes quote for each phase.
+    code = compile("for _ in range(n):\n    pass\n", "<cpu probe>", "exec")
     start = time.perf_counter()
-    for _ in range(iterations):
-        pass
+    exec(code, {"n": iterations})
     return round(time.perf_counter() - start, 3)
 
 
