@@ -69,8 +69,8 @@ def trained_words(profile: str, t: dict) -> str:
     first = _stage1(profile) if t["train_config"].get("init_from") else None
     if first is None:
         return f"{len(t['epochs'])} epochs in {_minutes(t):.0f} min"
-    return (f"{len(first['epochs'])} epochs in {_minutes(first):.0f} min on nominal recordings, "
-            f"then {len(t['epochs'])} in {_minutes(t):.0f} min on randomised and nominal ones")
+    return (f"{len(first['epochs'])} + {len(t['epochs'])} epochs in {_minutes(first):.0f} + "
+            f"{_minutes(t):.0f} min (nominal recordings, then randomised and nominal ones)")
 
 
 # ---- RESULTS.md ------------------------------------------------------------------------------
@@ -243,7 +243,7 @@ def accuracy_block() -> list[str]:
         rows += [
             f"| {p} | paper | {pa['ttc_median_pct']:.2f} | {pa['theta_err_deg']:.2f} | "
             f"{pa['r_err_mm']:.2f} |",
-            f"| {p} | CNN / + smoother | {r['ttc_median_pct']:.2f} | "
+            f"| {p} | CNN / + smoother | {r['ttc_median_pct']:.2f}{_smoothed_tau(sm)} | "
             f"{r['theta_err_deg']:.2f} / {sm['theta_err_deg']:.2f} | "
             f"{r['r_err_mm']:.2f} / {sm['r_err_mm']:.2f} |",
             f"| {p} | looming baseline | {bl['ttc_median_pct']:.2f} | "
@@ -260,6 +260,14 @@ def accuracy_block() -> list[str]:
         f"{trained}. The figures depend on the models and recordings, not on the machine that "
         "scores them. Regenerate: the commands in [RESULTS.md](RESULTS.md) (full tables, "
         "intervals, plots), then `python results/make_results.py`."), "", *rows]
+
+
+def _smoothed_tau(smoothed: dict) -> str:
+    """`` / 14.25`` where the alerts read the smoother's τ track (``tau_filter`` on), else
+    nothing: a track the profile leaves off is reported in RESULTS.md only."""
+    if smoothed.get("tau_filter") != "kalman":
+        return ""
+    return f" / {smoothed['ttc_median_pct']:.2f}"
 
 
 def latency_block() -> list[str]:
