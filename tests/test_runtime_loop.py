@@ -328,12 +328,12 @@ def test_cpu_steal_is_read_from_proc_stat_and_taken_over_the_run(tmp_path):
 
 @pytest.mark.slow
 def test_event_burst_is_shed_and_recovers(dart_recording, dart_model, tmp_path):
-    """50 Mev/s for 100 ms in a paced replay: the ingest thread falls behind (more events than
+    """150 Mev/s for 100 ms in a paced replay: the ingest thread falls behind (more events than
     it can filter in real time), sheds the stale readouts (counted) instead of queueing them,
     the readouts it does make stay within bounds, and after the burst it catches up."""
     res = edge_ttc("profile", "--source", str(dart_recording), "--model", str(dart_model),
                    "--realtime", "--repeat", "16", "--rate-mev-s", "1", "--burst",
-                   "50,150,100", "--serial", "none", "--out", str(tmp_path / "b"))
+                   "150,150,100", "--serial", "none", "--out", str(tmp_path / "b"))
     assert res.returncode == 0, res.stderr
     rep = json.loads((tmp_path / "b" / "latency.json").read_text())
     rows = _rows_of(tmp_path / "b")

@@ -24,7 +24,6 @@ import ctypes.util
 import gc
 import os
 import sys
-import time
 
 PR_SET_TIMERSLACK = 29
 SWITCH_INTERVAL_S = 1e-4
@@ -117,17 +116,24 @@ PROBE_ITERATIONS = 10_000_000
 CALM_PROBE_S = 0.45  # this VM's calm phase ran the probe in 0.30 s, its slow phases 0.6-0.75 s
 
 
-def cpu_probe_s(iterations: int = PROBE_ITERATIONS) -> float:
+def cpu_probe_s(iterations: int = PROBE_ITERATIONS) -> float | None:
     """Seconds a plain CPython loop of ``iterations`` steps takes now: the machine's phase.
 
     A shared VM's speed changes by the hour without any steal showing; a latency figure
     is read against this (taken before and after the run) rather than against the CPU model."""
-    # Run as module-level code (globals, not fast locals), as `python -c "for _ in
-    # range(10_000_000): pass"` does: the figure the project's notes quote for each phase.
-    code = compile("for _ in range(n):\n    pass\n", "<cpu probe>", "exec")
-    start = time.perf_counter()
-    exec(code, {"n": iterations})
-    return round(time.perf_counter() - start, 3)
+    # In a child process, as `python -c "for _ in range(10_000_000): pass"` (the figure the
+    # project's notes quote for each phase): run in the measuring process itself, the loop
+    # changed what followed it (a paced burst that sheds readouts no longer did).
+    import subprocess
+
+    code = (f"import time\nt = time.perf_counter()\nfor _ in range({int(iterations)}):\n"
+            "    pass\nprint(time.perf_counter() - t)\n")
+    try:
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                             timeout=60, check=True).stdout
+        return round(float(out), 3)
+    except (OSError, ValueError, subprocess.SubprocessError):
+        return None
 
 
 def phase_words(probe_s: float | None) -> str:
