@@ -25,8 +25,13 @@ from pathlib import Path
 import numpy as np
 
 from edge_ttc.events import EVENT_DTYPE
-from edge_ttc.runtime.sources import FLOOR_NONE, SourceError, StreamSource, is_live_spec
-from edge_ttc.runtime.sources import _cut as _cut  # the stream-order cut rule
+from edge_ttc.runtime.sources import (
+    FLOOR_NONE,
+    BlockSource,
+    SourceError,
+    StreamSource,
+    is_live_spec,
+)
 
 _EMPTY = np.zeros(0, EVENT_DTYPE)
 POLL_S = 0.002  # how often a quiet file or stream is looked at again
@@ -137,7 +142,7 @@ def _as_events(batch) -> np.ndarray:
     return out
 
 
-class DvSource:
+class DvSource(BlockSource):
     """Events from a dv-processing reader (a network stream or a camera) as they arrive."""
 
     live = True
@@ -205,27 +210,6 @@ class DvSource:
         self.events_read += ev.shape[0]
         self.counters["batches"] += 1
         return True
-
-    def next_chunk(self, upto_us: int) -> np.ndarray:
-        while self._pos >= self._blk.shape[0]:
-            if self.at_end or not self._fill():
-                self.caught_up = True
-                return _EMPTY
-        blk, pos = self._blk, self._pos
-        cut = _cut(blk["t"], pos, upto_us, self.floor_us)
-        self._pos = cut
-        self.caught_up = cut < blk.shape[0]
-        return blk[pos:cut]
-
-    def t_next(self) -> int | None:
-        while self._pos >= self._blk.shape[0]:
-            if self.at_end or not self._fill():
-                return None
-        return int(self._blk["t"][self._pos])
-
-    def buffered_until(self) -> int:
-        n = self._blk.shape[0]
-        return int(self._blk["t"][n - 1]) if n else -(1 << 62)
 
     def stop(self) -> None:
         self._stopping = True

@@ -192,7 +192,45 @@ class FileSource:
             self._gen = None
 
 
-class StreamSource:
+class BlockSource:
+    """What a source that receives its events block by block shares: ``_fill()`` puts the
+    next block in ``_blk`` (from 0 at ``_pos``) or returns False at the end, and the chunks,
+    the next event's time and the staleness figure are cut from it here. Subclasses set
+    ``_blk``, ``_pos``, ``at_end``, ``caught_up`` and ``floor_us``."""
+
+    _blk: np.ndarray
+    _pos: int
+    at_end: bool
+    caught_up: bool
+    floor_us: int
+
+    def _fill(self) -> bool:
+        raise NotImplementedError
+
+    def next_chunk(self, upto_us: int) -> np.ndarray:
+        while self._pos >= self._blk.shape[0]:
+            if self.at_end or not self._fill():
+                self.caught_up = True
+                return _EMPTY
+        blk, pos = self._blk, self._pos
+        cut = _cut(blk["t"], pos, upto_us, self.floor_us)
+        self._pos = cut
+        self.caught_up = cut < blk.shape[0]
+        return blk[pos:cut]
+
+    def t_next(self) -> int | None:
+        while self._pos >= self._blk.shape[0]:
+            if self.at_end or not self._fill():
+                return None
+        return int(self._blk["t"][self._pos])
+
+    def buffered_until(self) -> int:
+        """Sensor time of the last event already received (live staleness check)."""
+        n = self._blk.shape[0]
+        return int(self._blk["t"][n - 1]) if n else -(1 << 62)
+
+
+class StreamSource(BlockSource):
     """RAW event bytes from a pipe or live camera (``-`` = stdin), decoded as they arrive."""
 
     live = True
@@ -277,28 +315,6 @@ class StreamSource:
         self._blk, self._pos = ev, 0
         self.events_read += ev.shape[0]
         return True
-
-    def next_chunk(self, upto_us: int) -> np.ndarray:
-        while self._pos >= self._blk.shape[0]:
-            if self.at_end or not self._fill():
-                self.caught_up = True
-                return _EMPTY
-        blk, pos = self._blk, self._pos
-        cut = _cut(blk["t"], pos, upto_us, self.floor_us)
-        self._pos = cut
-        self.caught_up = cut < blk.shape[0]
-        return blk[pos:cut]
-
-    def t_next(self) -> int | None:
-        while self._pos >= self._blk.shape[0]:
-            if self.at_end or not self._fill():
-                return None
-        return int(self._blk["t"][self._pos])
-
-    def buffered_until(self) -> int:
-        """Sensor time of the last event already received (live staleness check)."""
-        n = self._blk.shape[0]
-        return int(self._blk["t"][n - 1]) if n else -(1 << 62)
 
     def close(self) -> None:
         pass
